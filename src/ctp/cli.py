@@ -1,0 +1,306 @@
+"""The `ctp` command line: thin wrappers that parse a typed config and call a library function.
+
+Subcommands: data generate, data info, envs, train, evaluate, demo. Bad input (a file, a value, an
+id) prints one line `ctp: error: ...` and exits with status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+from ctp.errors import CTPError
+
+Positional = tyro.conf.Positional
+
+
+@dataclass(frozen=True)
+class DataGenerate:
+    """Regenerate a D4RL Maze2D dataset with D4RL's waypoint-controller recipe."""
+
+    env_id: Positional[str]
+    """maze2d-umaze-v1, maze2d-medium-v1 or maze2d-large-v1."""
+    out: Path
+    """Where to write the HDF5 file (D4RL layout)."""
+    steps: int | None = None
+    """Environment steps (default: the paper's 1e6 / 2e6 / 4e6)."""
+    seed: int = 0
+    """Random seed of resets, targets and waypoint jitter."""
+    noisy: bool = False
+    """Add N(0, 0.5^2) action noise (D4RL's --noisy)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+@dataclass(frozen=True)
+class DataInfo:
+    """Print what a dataset file holds: format, episodes, transitions, dimensions, rewards, NaN/inf."""
+
+    path: Positional[Path]
+    """A D4RL HDF5 file, a Minari dataset folder, or a file written by ctp."""
+    json: bool = False
+    """Print one JSON object instead of a table."""
+
+
+@dataclass(frozen=True)
+class Train:
+    """Train teacher, CTM student, inverse dynamics and critic (or a subset) into a run folder."""
+
+    env_id: Positional[str]
+    """D4RL task id (ctp envs lists them), e.g. maze2d-umaze-v1."""
+    dataset: Path
+    """Offline dataset: D4RL HDF5, Minari folder, or ctp data generate output."""
+    out: Path
+    """Run folder; re-running the same command resumes an interrupted run."""
+    preset: Literal["paper", "cpu", "demo", "tiny"] = "cpu"
+    """Configuration preset (docs/presets.md)."""
+    stages: tuple[Literal["teacher", "student", "inverse_dynamics", "critic"], ...] = (
+        "teacher",
+        "student",
+        "inverse_dynamics",
+        "critic",
+    )
+    """Stages to train, in the paper's order."""
+    device: str = "auto"
+    """auto, cpu or cuda[:i]."""
+    seed: int = 0
+    """Training seed."""
+    dry_run: bool = False
+    """Print the resolved configuration and exit."""
+    progress: bool = True
+    """Show a progress bar per stage."""
+
+
+@dataclass(frozen=True)
+class Evaluate:
+    """Roll out a trained planner and report D4RL normalized scores and decision latency."""
+
+    run_dir: Positional[Path]
+    """A trained run folder."""
+    episodes: int = 150
+    """Episodes to run (the paper: 150)."""
+    sampler: Literal["ctm", "diffusion"] = "ctm"
+    """ctm: the CTP student; diffusion: the teacher with the Heun solver (the baseline)."""
+    steps: int | None = None
+    """CTM jumps, or Heun steps K for diffusion (default: the run's planner config)."""
+    candidates: int | None = None
+    """Candidate plans per decision (default: the run's planner config, 50)."""
+    schedule: Literal["karras", "uniform"] | None = None
+    """CTM jump times (default: the run's planner config)."""
+    envs: int = 10
+    """Environments run in lock-step; their plans share one batched forward pass."""
+    seed: int = 0
+    """Seed of episode resets and planner noise."""
+    goal_inpainting: bool = False
+    """Maze2D: also fix the plan's last state to the goal (Diffuser's convention)."""
+    device: str = "auto"
+    """auto, cpu or cuda[:i]."""
+    out: Path | None = None
+    """Results JSON (default: RUN_DIR/eval-<sampler>-<steps>.json); a PNG is written beside it."""
+    plot: bool = True
+    """Write the Maze2D picture of plans and trajectory."""
+    progress: bool = True
+    """Show a progress bar over episodes."""
+
+
+@dataclass(frozen=True)
+class Demo:
+    """The embedded default: Maze2D U-Maze data, CTP training, evaluation and a latency race."""
+
+    out: Path = Path("runs/demo")
+    """Folder for the dataset, the run and the results."""
+    episodes: int = 20
+    """Evaluation episodes of CTP (1 step)."""
+    dataset_steps: int = 1_000_000
+    """Size of the generated U-Maze dataset (the paper's 1e6)."""
+    seed: int = 0
+    """Seed of data, training and evaluation."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+@dataclass(frozen=True)
+class Envs:
+    """List the D4RL task ids ctp knows, with dimensions and planning settings."""
+
+    json: bool = False
+    """Print JSON instead of a table."""
+
+
+def _generate(cmd: DataGenerate) -> None:
+    from ctp.datagen.maze2d import generate_maze2d
+
+    summary = generate_maze2d(
+        cmd.env_id, cmd.out, steps=cmd.steps, seed=cmd.seed, noisy=cmd.noisy, progress=cmd.progress
+    )
+    print(
+        f"wrote {summary['path']}: {summary['steps']} steps, {summary['episodes']} episodes, "
+        f"{summary['steps_per_s']:,.0f} steps/s"
+    )
+
+
+def _info(cmd: DataInfo) -> None:
+    from ctp.data.info import dataset_info, format_info
+
+    info = dataset_info(cmd.path)
+    print(json.dumps(info, sort_keys=True) if cmd.json else format_info(info))
+
+
+def _envs(cmd: Envs) -> None:
+    from ctp.envs.registry import task_table
+
+    tasks = {t.name: t for t in task_table().values()}
+    rows = [
+        {
+            "id": t.name,
+            "domain": t.domain,
+            "obs_dim": t.obs_dim,
+            "act_dim": t.act_dim,
+            "max_steps": t.max_episode_steps,
+            "H": t.horizon,
+            "M": t.stride,
+            "depth": t.depth,
+            "steps": t.inference_steps,
+            "aliases": list(t.aliases),
+        }
+        for t in sorted(tasks.values(), key=lambda t: (t.domain, t.name))
+    ]
+    if cmd.json:
+        print(json.dumps(rows, indent=2))
+        return
+    print(f"{'id':32} {'domain':10} {'obs':>4} {'act':>4} {'T':>5} {'H':>3} {'M':>3} {'depth':>5}")
+    for r in rows:
+        print(
+            f"{r['id']:32} {r['domain']:10} {r['obs_dim']:4d} {r['act_dim']:4d} "
+            f"{r['max_steps']:5d} {r['H']:3d} {r['M']:3d} {r['depth']:5d}"
+        )
+
+
+def _train(cmd: Train) -> None:
+    from ctp.config import preset
+    from ctp.training.train import train
+
+    cfg = preset(cmd.preset, cmd.env_id)
+    cfg = dataclasses.replace(
+        cfg, train=dataclasses.replace(cfg.train, device=cmd.device, seed=cmd.seed)
+    )
+    if cmd.dry_run:
+        print(cfg.to_json())
+        return
+    if not cmd.dataset.exists():
+        raise CTPError(f"dataset {cmd.dataset} does not exist")
+    run = train(cfg, cmd.dataset, cmd.out, stages=cmd.stages, progress=cmd.progress)
+    print(f"trained {', '.join(cmd.stages)} into {run}")
+
+
+def _evaluate(cmd: Evaluate) -> None:
+    from ctp.eval.workflow import evaluate_run
+
+    results, out, png = evaluate_run(
+        cmd.run_dir,
+        episodes=cmd.episodes,
+        sampler=cmd.sampler,
+        steps=cmd.steps,
+        candidates=cmd.candidates,
+        schedule=cmd.schedule,
+        num_envs=cmd.envs,
+        seed=cmd.seed,
+        goal_inpainting=cmd.goal_inpainting,
+        device=cmd.device,
+        out=cmd.out,
+        plot=cmd.plot,
+        progress=cmd.progress,
+    )
+    from ctp.eval.report import format_results_table
+
+    print(format_results_table([results]))
+    print(f"results: {out}" + (f"\npicture: {png}" if png else ""))
+
+
+def _demo(cmd: Demo) -> None:
+    from ctp.demo import run_demo
+
+    run_demo(
+        cmd.out,
+        episodes=cmd.episodes,
+        dataset_steps=cmd.dataset_steps,
+        seed=cmd.seed,
+        progress=cmd.progress,
+    )
+
+
+_HANDLERS = {
+    DataGenerate: _generate,
+    DataInfo: _info,
+    Envs: _envs,
+    Train: _train,
+    Evaluate: _evaluate,
+    Demo: _demo,
+}
+
+
+def _parse(argv: list[str]):
+    if argv and argv[0] == "data":
+        return tyro.extras.subcommand_cli_from_dict(
+            {"generate": DataGenerate, "info": DataInfo},
+            args=argv[1:],
+            prog="ctp data",
+            description="Generate or inspect offline datasets.",
+        )
+    commands = {
+        "envs": Envs,
+        "train": Train,
+        "evaluate": Evaluate,
+        "demo": Demo,
+    }
+    if argv and argv[0] in commands:
+        return tyro.cli(commands[argv[0]], args=argv[1:], prog=f"ctp {argv[0]}")
+    return None
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the `ctp` console script and `python -m ctp`."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(USAGE)
+        raise SystemExit(0 if argv else 2)
+    os.environ.setdefault("PYTHONWARNINGS", "ignore")
+    import warnings
+
+    warnings.filterwarnings("ignore")
+    try:
+        cmd = _parse(argv)
+        if cmd is None:
+            raise CTPError(f"unknown command {argv[0]!r}; run `ctp --help`")
+        _HANDLERS[type(cmd)](cmd)
+    except CTPError as err:
+        print(f"ctp: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except KeyboardInterrupt:
+        print("ctp: interrupted", file=sys.stderr)
+        raise SystemExit(130) from None
+    except OSError as err:
+        print(f"ctp: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+USAGE = """usage: ctp COMMAND [options]
+
+Consistency Trajectory Planning for offline model-based RL.
+
+commands:
+  data generate ENV_ID --out PATH   regenerate a D4RL Maze2D dataset
+  data info PATH                    describe a dataset file (D4RL, Minari or ctp)
+  envs                              list the known D4RL task ids
+  train ENV_ID --dataset PATH --out RUN_DIR [--preset paper|cpu|demo|tiny]
+  evaluate RUN_DIR [--episodes 150] [--sampler ctm|diffusion] [--steps S] ...
+  demo                              generate, train, evaluate and race CTP against diffusion
+
+`ctp COMMAND --help` describes each command's options."""

@@ -1,0 +1,234 @@
+"""Typed run configuration and the named presets (`paper`, `cpu`, `demo`, `tiny`).
+
+A run's resolved `RunConfig` is saved as `config.json` in its folder and rebuilds every model.
+Presets are Python: each writes only what it changes from the paper's values, and
+docs/presets.md says why.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+from ctp.consistency.loss import CTMConfig
+from ctp.diffusion.precond import EDMConfig
+from ctp.errors import CTPError
+from ctp.nets.transformer import TransformerConfig
+
+PresetName = Literal["paper", "cpu", "demo", "tiny"]
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How training windows are cut from the dataset."""
+
+    horizon: int = 32
+    """H, states per plan (paper appendix, per domain)."""
+    stride: int = 15
+    """M, environment steps between planned states (paper appendix, per domain)."""
+    gamma: float = 0.99
+    """Discount of the critic's Monte-Carlo return R_k."""
+    normalizer: Literal["minmax", "gaussian"] = "minmax"
+    """State normalisation: min-max to [-1, 1] (EDM sigma_data 0.5) or Gaussian."""
+    goal_inpainting: bool = False
+    """Also inpaint the last planned state (Diffuser's Maze2D goal convention); off in the paper."""
+    join_timeouts: bool = False
+    """Join episodes cut by timeouts into one (Maze2D data is one continuous trajectory)."""
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """Optimisation of one training stage."""
+
+    steps: int
+    """Gradient steps."""
+    lr: float
+    """Adam learning rate."""
+    batch_size: int = 128
+    """Windows per step (paper: 128)."""
+
+
+@dataclass(frozen=True)
+class HeadsConfig:
+    """Sizes of the small networks around the planner."""
+
+    inverse_dynamics_hidden: int = 512
+    """Hidden width of the inverse-dynamics MLP."""
+    inverse_dynamics_layers: int = 3
+    """Hidden layers of the inverse-dynamics MLP."""
+    critic_hidden: int = 256
+    """Hidden width of the critic MLP."""
+    critic_layers: int = 2
+    """Hidden layers of the critic MLP."""
+    discriminator_hidden: int = 256
+    """Hidden width of the GAN discriminator."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Stage budgets and bookkeeping (paper appendix: Adam, batch 128, 1e6 steps)."""
+
+    teacher: StageConfig = StageConfig(steps=1_000_000, lr=2e-4)
+    """EDM teacher D_phi (paper: lr 2e-4)."""
+    student: StageConfig = StageConfig(steps=1_000_000, lr=8e-6)
+    """CTM student G_theta (paper: lr 8e-6)."""
+    inverse_dynamics: StageConfig = StageConfig(steps=200_000, lr=3e-4)
+    """Inverse dynamics h (paper: lr 3e-4; steps not given, DV's 200k)."""
+    critic: StageConfig = StageConfig(steps=200_000, lr=3e-4)
+    """Critic V (paper: lr 3e-4; steps not given, DV's 200k)."""
+    teacher_ema: float = 0.999
+    """EMA decay of the teacher weights used for sampling and distillation."""
+    grad_clip: float = 1.0
+    """Gradient-norm clip for every stage (0 disables)."""
+    checkpoint_every: int = 5_000
+    """Steps between resumable training-state checkpoints."""
+    log_every: int = 100
+    """Steps between lines in metrics.jsonl."""
+    seed: int = 0
+    """Seed of data sampling, noise and initialisation."""
+    device: str = "auto"
+    """"auto" (CUDA when present), "cpu" or "cuda[:i]"."""
+    amp: bool = True
+    """bf16 autocast on CUDA (ignored on CPU)."""
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Inference settings (paper Algorithm 2)."""
+
+    candidates: int = 50
+    """N candidate plans per decision, scored by the critic."""
+    steps: int = 1
+    """CTM jumps per plan (paper: 1 for Maze2D, 2 elsewhere)."""
+    schedule: Literal["karras", "uniform"] = "karras"
+    """CTM jump times: Karras grid or the paper's t_n = n/N t_N."""
+    diffusion_steps: int = 20
+    """Heun steps K of the diffusion baseline (2K - 1 evaluations)."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a run needs; saved as config.json."""
+
+    env_id: str
+    """D4RL task id, e.g. maze2d-umaze-v1."""
+    preset: str = "paper"
+    """Preset this configuration started from."""
+    data: DataConfig = field(default_factory=DataConfig)
+    model: TransformerConfig = field(default_factory=TransformerConfig)
+    edm: EDMConfig = field(default_factory=EDMConfig)
+    ctm: CTMConfig = field(default_factory=CTMConfig)
+    heads: HeadsConfig = field(default_factory=HeadsConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> RunConfig:
+        return _from_dict(cls, json.loads(text))
+
+
+def _from_dict(cls, data):
+    """Rebuild a (nested) frozen dataclass from asdict() output."""
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        value, hint = data[f.name], hints[f.name]
+        if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+            value = _from_dict(hint, value)
+        elif isinstance(hint, types.UnionType) and isinstance(value, dict):
+            raise TypeError(f"cannot rebuild union field {f.name}")
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+def preset(name: str, env_id: str) -> RunConfig:
+    """The named preset for a task: the paper's per-domain H, M, depth and steps, then scaled."""
+    from ctp.envs.registry import get_task
+
+    task = get_task(env_id)
+    base = RunConfig(
+        env_id=task.name,
+        preset=name,
+        data=DataConfig(
+            horizon=task.horizon,
+            stride=task.stride,
+            gamma=task.gamma,
+            join_timeouts=task.domain == "maze2d",
+        ),
+        model=TransformerConfig(depth=task.depth),
+        planner=PlannerConfig(steps=task.inference_steps),
+    )
+    if name == "paper":
+        return base
+    if name == "cpu":
+        return _cpu(base)
+    if name == "demo":
+        return _demo(base)
+    if name == "tiny":
+        return _tiny(base)
+    raise CTPError(f"unknown preset {name!r}; choose one of paper, cpu, demo, tiny")
+
+
+def _cpu(base: RunConfig) -> RunConfig:
+    """About an hour per maze on 2 CPU cores: a narrower network, fewer steps, a coarser CTM grid."""
+    return replace(
+        base,
+        model=replace(base.model, d_model=128),
+        ctm=replace(CTMConfig(), num_bins=18, max_heun_steps=6, gan_start_step=6_000),
+        train=replace(
+            base.train,
+            teacher=StageConfig(steps=20_000, lr=2e-4, batch_size=128),
+            student=StageConfig(steps=8_000, lr=5e-5, batch_size=128),
+            inverse_dynamics=StageConfig(steps=10_000, lr=3e-4, batch_size=256),
+            critic=StageConfig(steps=10_000, lr=3e-4, batch_size=256),
+            checkpoint_every=1_000,
+        ),
+    )
+
+
+def _demo(base: RunConfig) -> RunConfig:
+    """A few minutes on 2 CPU cores, for `ctp demo`."""
+    return replace(
+        base,
+        model=replace(base.model, d_model=96, heads=4),
+        ctm=replace(CTMConfig(), num_bins=18, max_heun_steps=4, gan_start_step=1_200),
+        heads=replace(base.heads, inverse_dynamics_hidden=256),
+        train=replace(
+            base.train,
+            teacher=StageConfig(steps=3_000, lr=5e-4, batch_size=64),
+            student=StageConfig(steps=1_500, lr=5e-5, batch_size=64),
+            inverse_dynamics=StageConfig(steps=3_000, lr=1e-3, batch_size=256),
+            critic=StageConfig(steps=3_000, lr=1e-3, batch_size=256),
+            checkpoint_every=500,
+            log_every=50,
+        ),
+    )
+
+
+def _tiny(base: RunConfig) -> RunConfig:
+    """Seconds, for tests and CI: every code path runs, nothing is learned."""
+    return replace(
+        base,
+        model=TransformerConfig(d_model=32, heads=2, depth=1, mlp_ratio=2.0),
+        ctm=replace(CTMConfig(), num_bins=8, max_heun_steps=3, gan_start_step=4),
+        heads=HeadsConfig(32, 1, 32, 1, 32),
+        train=replace(
+            base.train,
+            teacher=StageConfig(steps=12, lr=1e-3, batch_size=8),
+            student=StageConfig(steps=12, lr=1e-3, batch_size=8),
+            inverse_dynamics=StageConfig(steps=12, lr=1e-3, batch_size=8),
+            critic=StageConfig(steps=12, lr=1e-3, batch_size=8),
+            checkpoint_every=5,
+            log_every=2,
+        ),
+        planner=replace(base.planner, candidates=4, diffusion_steps=3),
+    )

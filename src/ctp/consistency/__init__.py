@@ -1,0 +1,1 @@
+"""The Consistency Trajectory Model student G_theta: preconditioning, losses, sampler, discriminator."""

@@ -1,0 +1,1 @@
+"""Offline datasets: episodes in memory, readers and writers, training windows, normalizers."""

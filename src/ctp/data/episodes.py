@@ -1,0 +1,98 @@
+"""The in-memory offline dataset: a list of episodes with per-step arrays.
+
+Every reader (D4RL flat HDF5, Minari directories, the project's own files) returns an
+`OfflineDataset`; every consumer (windows, `ctp data info`, the writer) takes one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Episode:
+    """One episode of T transitions.
+
+    observations: (T, obs_dim) float32, the state s_k before action a_k.
+    actions:      (T, act_dim) float32.
+    rewards:      (T,) float32, r_k received after a_k.
+    terminals:    (T,) bool, true where the episode ended in a terminal state.
+    timeouts:     (T,) bool, true where the episode was cut by a time limit.
+    extras:       per-step arrays with T rows (e.g. "infos/goal": (T, 2)).
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminals: np.ndarray
+    timeouts: np.ndarray
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.observations)
+
+
+@dataclass
+class OfflineDataset:
+    """Episodes plus where they came from.
+
+    format:   "d4rl", "minari" or "ctp" (our own D4RL-layout files).
+    env_id:   the environment the data belongs to, when the file says so (else None).
+    metadata: free-form facts from the file (reference scores, generator settings, ...).
+    """
+
+    episodes: list[Episode]
+    format: str
+    env_id: str | None = None
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.episodes[0].observations.shape[1])
+
+    @property
+    def act_dim(self) -> int:
+        return int(self.episodes[0].actions.shape[1])
+
+    @property
+    def num_transitions(self) -> int:
+        return sum(len(e) for e in self.episodes)
+
+    def concatenated(self, key: str) -> np.ndarray:
+        """One array of `key` ("observations", "actions", ... or an extras key) over episodes."""
+        if key in ("observations", "actions", "rewards", "terminals", "timeouts"):
+            return np.concatenate([getattr(e, key) for e in self.episodes], axis=0)
+        return np.concatenate([e.extras[key] for e in self.episodes], axis=0)
+
+
+def join_timeout_episodes(dataset: OfflineDataset) -> OfflineDataset:
+    """Join every episode that ended by a timeout (not a terminal) with the one after it.
+
+    D4RL's Maze2D data is one continuous trajectory whose `timeouts` only mark target changes
+    (the agent is never reset), so windows and returns may run across them. Terminal episodes
+    stay separate. The joined episodes keep their per-step arrays, with the inner timeouts cleared.
+    """
+    groups: list[list[Episode]] = [[]]
+    for episode in dataset.episodes:
+        groups[-1].append(episode)
+        ended_by_timeout = bool(episode.timeouts[-1]) and not bool(episode.terminals[-1])
+        if not ended_by_timeout:
+            groups.append([])
+    joined = []
+    for group in (g for g in groups if g):
+        timeouts = np.concatenate([e.timeouts for e in group])
+        timeouts[:-1] = False
+        extras = {k: np.concatenate([e.extras[k] for e in group]) for k in group[0].extras}
+        joined.append(
+            Episode(
+                observations=np.concatenate([e.observations for e in group]),
+                actions=np.concatenate([e.actions for e in group]),
+                rewards=np.concatenate([e.rewards for e in group]),
+                terminals=np.concatenate([e.terminals for e in group]),
+                timeouts=timeouts,
+                extras=extras,
+            )
+        )
+    return OfflineDataset(joined, dataset.format, dataset.env_id, dict(dataset.metadata))

@@ -1,0 +1,352 @@
+"""Closed-loop evaluation of a planner: episodes in lock-step batches, scored as D4RL scores them.
+
+Episodes run `num_envs` at a time. Episode i is always reset with seed `seed + i`, and the
+planner is reseeded with `seed + b` at the start of the batch whose first episode is b, so a
+run is reproducible, and a deterministic planner gives the same per-episode results whatever
+`num_envs` is. (A sampling planner draws the noise of all E * N candidates from one generator,
+so its episodes depend on how they are batched.)
+
+Every environment step costs one `planner.plan` call for all still-running environments of the
+batch. An episode ends on termination or truncation, or after the task's `max_episode_steps`.
+Its score is task_score(R) for the summed reward R: Maze2D is scored as in D4RL and Diffuser,
+by the raw sum of sparse rewards over the full episode (the episode does not stop at the goal).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+from ctp.envs.registry import TaskInfo, get_task
+from ctp.errors import CTPError
+from ctp.eval.metrics import KITCHEN_SUBTASKS, task_score
+
+SNAPSHOTS = 4  # decisions per recorded episode whose candidate plans are kept
+
+
+@dataclass
+class PlanSnapshot:
+    """One recorded decision: step t, raw candidates (N, H, D), chosen plan (H, D), values (N,)."""
+
+    step: int
+    candidates: np.ndarray
+    chosen: np.ndarray
+    values: np.ndarray
+    best: int
+
+
+@dataclass
+class Recording:
+    """One executed episode: observations (T + 1, D), actions (T, A), rewards (T,), snapshots."""
+
+    episode: int
+    env_id: str
+    sampler: str
+    steps: int
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    snapshots: list[PlanSnapshot]
+    episode_return: float
+    normalized_score: float
+
+
+@dataclass
+class EvalRun:
+    """Per-episode results of `evaluate`, in episode order.
+
+    returns: summed rewards R; scores: task_score(R); normalized_scores: D4RL scores of those;
+    successes: goal reached (info["success"] ever true) or, for kitchen, all four subtasks;
+    has_success: whether the environment gives a success signal at all; latencies: seconds of
+    every planner call; batch_sizes: environments planned for in each of those calls.
+    """
+
+    env_id: str
+    score_mode: str
+    num_envs: int
+    seed: int
+    goal_inpainting: bool
+    returns: list[float] = field(default_factory=list)
+    scores: list[float] = field(default_factory=list)
+    normalized_scores: list[float] = field(default_factory=list)
+    successes: list[bool] = field(default_factory=list)
+    has_success: bool = False
+    lengths: list[int] = field(default_factory=list)
+    latencies: list[float] = field(default_factory=list)
+    batch_sizes: list[int] = field(default_factory=list)
+    recordings: list[Recording] = field(default_factory=list)
+    wall_seconds: float = 0.0
+
+
+class _Pool(Protocol):
+    """E environments stepped together; rows past the batch's episodes are ignored."""
+
+    size: int
+    action_low: np.ndarray
+    action_high: np.ndarray
+
+    def reset(self, seeds: list[int]) -> np.ndarray: ...
+
+    def step(
+        self, actions: np.ndarray, active: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def goals(self) -> np.ndarray: ...
+
+    def close(self) -> None: ...
+
+
+class _ListPool:
+    """A plain list of environments, stepped one by one in this process (only the active ones)."""
+
+    def __init__(self, task: TaskInfo, size: int):
+        self.envs = [task.make_env() for _ in range(size)]
+        self.size = size
+        space = self.envs[0].action_space
+        self.action_low, self.action_high = space.low, space.high
+        self._obs: np.ndarray | None = None
+
+    def reset(self, seeds: list[int]) -> np.ndarray:
+        """Reset envs[:len(seeds)] with those seeds; observations (E, D), later rows zero."""
+        first = [np.asarray(self.envs[k].reset(seed=s)[0]) for k, s in enumerate(seeds)]
+        obs = np.zeros((self.size, first[0].shape[0]))  # (E, D)
+        obs[: len(first)] = first
+        self._obs = obs
+        return obs.copy()
+
+    def step(self, actions: np.ndarray, active: np.ndarray):
+        """Step the active rows; (obs (E, D), reward, terminated, truncated, success, reported)."""
+        assert self._obs is not None, "reset before step"
+        E = self.size
+        rewards, terminated, truncated = np.zeros(E), np.zeros(E, bool), np.zeros(E, bool)
+        success, reported = np.zeros(E, bool), np.zeros(E, bool)
+        for k in np.flatnonzero(active):
+            obs, r, term, trunc, info = self.envs[k].step(actions[k])
+            self._obs[k] = obs
+            rewards[k], terminated[k], truncated[k] = r, term, trunc
+            if "success" in info:
+                reported[k], success[k] = True, bool(info["success"])
+        return self._obs.copy(), rewards, terminated, truncated, success, reported
+
+    def goals(self) -> np.ndarray:
+        """(E, 2) goal positions of the environments (Maze2D's `goal`)."""
+        return np.stack([np.asarray(env.unwrapped.goal, dtype=np.float64) for env in self.envs])
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class _VectorPool:
+    """gymnasium's AsyncVectorEnv (one process per environment) without autoreset.
+
+    Every row steps every time (inactive rows with zero actions, their results ignored).
+    """
+
+    def __init__(self, task: TaskInfo, size: int):
+        from gymnasium.vector import AsyncVectorEnv, AutoresetMode
+
+        self.env = AsyncVectorEnv([task.make_env] * size, autoreset_mode=AutoresetMode.DISABLED)
+        self.size = size
+        space = self.env.single_action_space
+        self.action_low, self.action_high = space.low, space.high
+
+    def reset(self, seeds: list[int]) -> np.ndarray:
+        padded: list[int | None] = [*seeds, *([None] * (self.size - len(seeds)))]
+        obs, _ = self.env.reset(seed=padded)
+        return np.asarray(obs, dtype=np.float64)  # (E, D)
+
+    def step(self, actions: np.ndarray, active: np.ndarray):
+        actions = np.where(active[:, None], actions, 0.0).astype(self.action_low.dtype)
+        obs, rewards, terminated, truncated, info = self.env.step(actions)
+        E = self.size
+        success, reported = np.zeros(E, bool), np.zeros(E, bool)
+        if "success" in info:
+            reported = np.asarray(info.get("_success", np.ones(E, bool)), dtype=bool)
+            success = np.asarray(info["success"], dtype=bool) & reported
+        return (
+            np.asarray(obs, dtype=np.float64),
+            np.asarray(rewards, dtype=np.float64),
+            np.asarray(terminated, dtype=bool),
+            np.asarray(truncated, dtype=bool),
+            success,
+            reported,
+        )
+
+    def goals(self) -> np.ndarray:
+        return np.stack([np.asarray(g, dtype=np.float64) for g in self.env.get_attr("goal")])
+
+    def close(self) -> None:
+        self.env.close()
+
+
+@dataclass
+class _Trace:
+    """The executed trajectory of one recorded episode, grown step by step."""
+
+    episode: int
+    observations: list[np.ndarray]
+    actions: list[np.ndarray] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+    snapshots: list[PlanSnapshot] = field(default_factory=list)
+
+
+def _snapshot_steps(max_steps: int) -> set[int]:
+    """SNAPSHOTS evenly spaced decision indices in [0, max_steps), starting at 0."""
+    return {int(t) for t in np.linspace(0, max_steps, SNAPSHOTS + 1)[:-1].round()}
+
+
+def evaluate(
+    planner: Any,
+    env_id: str,
+    *,
+    episodes: int,
+    num_envs: int,
+    seed: int = 0,
+    progress: bool = True,
+    record: int = 1,
+    goal_inpainting: bool = False,
+    parallel: bool | None = None,
+) -> EvalRun:
+    """Run `episodes` episodes of `env_id` with `planner`, `num_envs` in lock-step at a time.
+
+    planner: a `ctp.planning.Planner` (or any object with its `plan`, `reseed`, `models`,
+    `sampler`, `steps` attributes). record: keep the trajectory and SNAPSHOTS decisions of the
+    first `record` episodes. goal_inpainting: pass goals (E, 4) = (goal_row, goal_col, 0, 0)
+    to the planner (Maze2D only). parallel: one process per environment (gymnasium
+    AsyncVectorEnv); None uses it for kitchen only.
+    """
+    task = get_task(env_id)
+    if episodes < 1:
+        raise CTPError(f"episodes must be at least 1, got {episodes}")
+    if num_envs < 1:
+        raise CTPError(f"num_envs must be at least 1, got {num_envs}")
+    if record < 0:
+        raise CTPError(f"record must be 0 or more, got {record}")
+    if goal_inpainting and task.domain != "maze2d":
+        raise CTPError(f"goal inpainting is defined for maze2d tasks only, not {env_id!r}")
+    E = min(num_envs, episodes)
+    use_vector = task.domain == "kitchen" if parallel is None else parallel
+    pool: _Pool = _VectorPool(task, E) if use_vector else _ListPool(task, E)
+    run = EvalRun(task.name, task.score_mode, E, seed, goal_inpainting)
+    finished: dict[int, tuple[float, bool, int]] = {}
+    start_time = time.perf_counter()
+    bar = tqdm(
+        total=episodes, desc=task.name, unit="episode", file=sys.stderr, disable=not progress
+    )
+    try:
+        for first in range(0, episodes, E):
+            ids = list(range(first, min(first + E, episodes)))
+            planner.reseed(seed + first)
+            traces = _run_batch(
+                planner, pool, task, ids, seed, record, goal_inpainting, run, finished, bar
+            )
+            run.recordings.extend(_recording(tr, task, planner, finished) for tr in traces)
+    finally:
+        bar.close()
+        pool.close()
+    for i in range(episodes):
+        R, success, length = finished[i]
+        score = task_score(R, task.score_mode)
+        run.returns.append(R)
+        run.scores.append(score)
+        run.normalized_scores.append(task.normalized_score(score))
+        run.successes.append(success)
+        run.lengths.append(length)
+    if task.score_mode == "kitchen":
+        run.has_success = True
+    run.wall_seconds = time.perf_counter() - start_time
+    return run
+
+
+def _run_batch(
+    planner: Any,
+    pool: _Pool,
+    task: TaskInfo,
+    ids: list[int],
+    seed: int,
+    record: int,
+    goal_inpainting: bool,
+    run: EvalRun,
+    finished: dict[int, tuple[float, bool, int]],
+    bar: tqdm,
+) -> list[_Trace]:
+    """Run the episodes `ids` (one per pool row) to their ends; fill `finished[i]`."""
+    E, k = pool.size, len(ids)
+    obs = pool.reset([seed + i for i in ids])  # (E, D)
+    active = np.arange(E) < k
+    returns, succeeded = np.zeros(E), np.zeros(E, bool)
+    goals = None
+    if goal_inpainting:
+        goals = np.zeros_like(obs)  # (E, D): (goal_row, goal_col, 0, 0)
+        goals[:, :2] = pool.goals()
+    traces = {row: _Trace(i, [obs[row].copy()]) for row, i in enumerate(ids) if i < record}
+    snapshot_steps = _snapshot_steps(task.max_episode_steps)
+    unnormalize = planner.models.normalizers.states.unnormalize
+    t = 0
+    while active.any():
+        rows = np.flatnonzero(active)  # (E_active,)
+        result = planner.plan(obs[rows], None if goals is None else goals[rows])
+        run.latencies.append(float(result.seconds))
+        run.batch_sizes.append(len(rows))
+        actions = np.zeros((E, np.shape(result.actions)[1]))  # (E, A)
+        actions[rows] = np.clip(result.actions, pool.action_low, pool.action_high)
+        if t in snapshot_steps:
+            for j, row in enumerate(rows):
+                if row in traces:
+                    traces[row].snapshots.append(_snapshot(t, result, j, unnormalize))
+        obs, rewards, terminated, truncated, success, reported = pool.step(actions, active)
+        t += 1
+        returns[rows] += rewards[rows]
+        succeeded[rows] |= success[rows]
+        run.has_success |= bool(reported[rows].any())
+        for row in rows:
+            if row in traces:
+                traces[row].observations.append(obs[row].copy())
+                traces[row].actions.append(actions[row].copy())
+                traces[row].rewards.append(float(rewards[row]))
+        done = terminated | truncated | (t >= task.max_episode_steps)
+        for row in rows[done[rows]]:
+            active[row] = False
+            R = float(returns[row])
+            if task.score_mode == "kitchen":
+                succeeded[row] = R >= KITCHEN_SUBTASKS
+            finished[ids[row]] = (R, bool(succeeded[row]), t)
+            bar.update(1)
+    return list(traces.values())
+
+
+def _snapshot(t: int, result: Any, j: int, unnormalize: Any) -> PlanSnapshot:
+    """Decision t of row j of a PlanResult, candidates unnormalised to raw states."""
+    candidates = result.candidates[j].detach().float().cpu().numpy()  # (N, H, D)
+    values = result.values[j].detach().float().cpu().numpy()  # (N,)
+    return PlanSnapshot(
+        step=t,
+        candidates=np.asarray(unnormalize(candidates)),
+        chosen=np.asarray(result.plans[j]).copy(),
+        values=values,
+        best=int(result.best[j]),
+    )
+
+
+def _recording(
+    trace: _Trace, task: TaskInfo, planner: Any, finished: dict[int, tuple[float, bool, int]]
+) -> Recording:
+    R = finished[trace.episode][0]
+    return Recording(
+        episode=trace.episode,
+        env_id=task.name,
+        sampler=str(planner.sampler),
+        steps=int(planner.steps),
+        observations=np.stack(trace.observations),  # (T + 1, D)
+        actions=np.stack(trace.actions),  # (T, A)
+        rewards=np.asarray(trace.rewards),  # (T,)
+        snapshots=trace.snapshots,
+        episode_return=R,
+        normalized_score=task.normalized_score(task_score(R, task.score_mode)),
+    )

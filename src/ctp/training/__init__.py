@@ -1,0 +1,1 @@
+"""Training: the four stages (teacher, student, inverse dynamics, critic), checkpoints, resume."""

@@ -1,0 +1,159 @@
+"""Every bad input at the command line: one line on stderr, exit status 2, no traceback."""
+
+import h5py
+import numpy as np
+import pytest
+
+from ctp.cli import main
+
+
+def run_cli(capsys, *argv):
+    with pytest.raises(SystemExit) as exc:
+        main(list(argv))
+    captured = capsys.readouterr()
+    return exc.value.code, captured.out, captured.err
+
+
+def assert_one_line_error(code, err, *needles):
+    assert code == 2
+    lines = [x for x in err.strip().splitlines() if x]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("ctp: error: ")
+    assert "Traceback" not in err
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+
+
+def write_d4rl(path, n=50, obs_dim=4, **override):
+    arrays = {
+        "observations": np.zeros((n, obs_dim), np.float32),
+        "actions": np.zeros((n, 2), np.float32),
+        "rewards": np.zeros(n, np.float32),
+        "terminals": np.zeros(n, bool),
+        "timeouts": np.zeros(n, bool),
+    } | override
+    with h5py.File(path, "w") as f:
+        for k, v in arrays.items():
+            if v is not None:
+                f.create_dataset(k, data=v)
+    return path
+
+
+def test_missing_file(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "data", "info", str(tmp_path / "nope.hdf5"))
+    assert_one_line_error(code, err, "nope.hdf5")
+
+
+def test_not_hdf5(capsys, tmp_path):
+    bad = tmp_path / "bad.hdf5"
+    bad.write_text("not an hdf5 file")
+    code, _, err = run_cli(capsys, "data", "info", str(bad))
+    assert_one_line_error(code, err, "bad.hdf5")
+
+
+def test_missing_key(capsys, tmp_path):
+    path = write_d4rl(tmp_path / "nokey.hdf5", actions=None)
+    code, _, err = run_cli(capsys, "data", "info", str(path))
+    assert_one_line_error(code, err, "nokey.hdf5", "actions")
+
+
+def test_mismatched_lengths(capsys, tmp_path):
+    path = write_d4rl(tmp_path / "len.hdf5", rewards=np.zeros(49, np.float32))
+    code, _, err = run_cli(
+        capsys,
+        "train",
+        "maze2d-umaze-v1",
+        "--dataset",
+        str(path),
+        "--out",
+        str(tmp_path / "run"),
+        "--preset",
+        "tiny",
+    )
+    assert_one_line_error(code, err, "len.hdf5", "rewards")
+
+
+def test_nan_values_refused_for_training_and_reported_by_info(capsys, tmp_path):
+    obs = np.zeros((50, 4), np.float32)
+    obs[3, 1] = np.nan
+    path = write_d4rl(tmp_path / "nan.hdf5", observations=obs)
+    code, _, err = run_cli(
+        capsys,
+        "train",
+        "maze2d-umaze-v1",
+        "--dataset",
+        str(path),
+        "--out",
+        str(tmp_path / "run"),
+        "--preset",
+        "tiny",
+    )
+    assert_one_line_error(code, err, "nan.hdf5", "observations")
+    main(["data", "info", str(path), "--json"])
+    assert '"observations": 1' in capsys.readouterr().out
+
+
+def test_observation_dimension_mismatch(capsys, tmp_path):
+    path = write_d4rl(tmp_path / "dim.hdf5", obs_dim=5, observations=np.zeros((50, 5), np.float32))
+    code, _, err = run_cli(
+        capsys,
+        "train",
+        "maze2d-umaze-v1",
+        "--dataset",
+        str(path),
+        "--out",
+        str(tmp_path / "run"),
+        "--preset",
+        "tiny",
+    )
+    assert_one_line_error(code, err, "dim.hdf5", "5", "4")
+
+
+def test_unknown_environment(capsys, tmp_path):
+    path = write_d4rl(tmp_path / "ok.hdf5")
+    code, _, err = run_cli(
+        capsys, "train", "maze2d-umaz-v1", "--dataset", str(path), "--out", str(tmp_path / "run")
+    )
+    assert_one_line_error(code, err, "maze2d-umaz-v1")
+    code, _, err = run_cli(
+        capsys, "data", "generate", "maze2d-huge-v1", "--out", str(tmp_path / "x.hdf5")
+    )
+    assert_one_line_error(code, err, "maze2d-huge-v1")
+
+
+def test_evaluate_a_folder_that_is_not_a_run(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "evaluate", str(tmp_path))
+    assert_one_line_error(code, err, str(tmp_path))
+
+
+def test_unknown_command(capsys):
+    code, _, err = run_cli(capsys, "fly")
+    assert_one_line_error(code, err, "fly")
+
+
+def test_dry_run_prints_the_resolved_config(capsys, tmp_path):
+    main(
+        [
+            "train",
+            "maze2d-umaze-v1",
+            "--dataset",
+            str(tmp_path / "absent.hdf5"),
+            "--out",
+            str(tmp_path / "run"),
+            "--preset",
+            "paper",
+            "--dry-run",
+        ]
+    )
+    out = capsys.readouterr().out
+    assert '"horizon": 32' in out and '"stride": 15' in out and '"lr": 0.0002' in out
+    assert not (tmp_path / "run").exists()
+
+
+def test_data_info_json_keys(capsys, umaze_dataset):
+    import json
+
+    main(["data", "info", str(umaze_dataset), "--json"])
+    info = json.loads(capsys.readouterr().out)
+    assert {"format", "episodes", "transitions", "obs_dim", "act_dim"} <= info.keys()
+    assert info["obs_dim"] == 4 and info["act_dim"] == 2 and info["transitions"] == 6000

@@ -1,0 +1,16 @@
+import warnings
+from pathlib import Path
+
+import pytest
+
+warnings.filterwarnings("ignore", message=".*environment's reward functions were updated.*")
+
+
+@pytest.fixture(scope="session")
+def umaze_dataset(tmp_path_factory) -> Path:
+    """A small regenerated maze2d-umaze-v1 dataset in the D4RL layout (a few thousand steps)."""
+    from ctp.datagen.maze2d import generate_maze2d
+
+    path = tmp_path_factory.mktemp("data") / "umaze.hdf5"
+    generate_maze2d("maze2d-umaze-v1", path, steps=6_000, seed=0, progress=False)
+    return path

@@ -1,0 +1,50 @@
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from ctp.errors import CTPError
+from ctp.eval.latency import component_costs, measure_latency
+
+OBS = np.array([[1.0, 1.0, 0.0, 0.0], [3.0, 1.0, 0.1, -0.1], [3.0, 3.0, 0.0, 0.0]])
+
+
+def test_measure_latency_counts_and_summarises_calls(fake_planner, pd_controller):
+    planner = fake_planner(pd_controller)
+    real_plan = planner.plan
+
+    def slow_plan(obs, goals=None):
+        time.sleep(0.002)
+        return real_plan(obs, goals)
+
+    planner.plan = slow_plan
+    out = measure_latency(planner, OBS, warmup=2, repeats=5)
+    assert planner.batch_sizes == [3] * 7  # warm-up calls happen, then the timed ones
+    assert out["repeats"] == 5 and out["envs"] == 3
+    assert (out["sampler"], out["steps"], out["nfe_per_decision"]) == ("fake", 1, 1)
+    assert 2.0 <= out["median_ms"] <= out["p90_ms"]
+    assert out["mean_ms"] >= 2.0
+    with pytest.raises(CTPError, match="shape"):
+        measure_latency(planner, OBS[0])
+    with pytest.raises(CTPError, match="repeats"):
+        measure_latency(planner, OBS, repeats=0)
+
+
+def test_measure_latency_on_a_real_planner(tiny_planner):
+    planner = tiny_planner("diffusion", steps=3, candidates=4)
+    out = measure_latency(planner, OBS, warmup=1, repeats=3)
+    assert (out["sampler"], out["nfe_per_decision"], out["candidates"]) == ("diffusion", 5, 4)
+    assert 0 < out["median_ms"] <= out["p90_ms"]
+
+
+@pytest.mark.parametrize("sampler", ["ctm", "diffusion"])
+def test_component_costs(tiny_planner, sampler):
+    planner = tiny_planner(sampler, candidates=8)
+    out = component_costs(planner, 5, warmup=1, repeats=5)
+    assert (out["envs"], out["candidates"], out["batch"], out["sampler"]) == (5, 8, 40, sampler)
+    assert out["denoiser_ms"] > 0 and out["critic_invdyn_ms"] > 0
+    assert out["c"] == pytest.approx(out["critic_invdyn_ms"] / out["denoiser_ms"])
+    with pytest.raises(CTPError, match="E must be"):
+        component_costs(planner, 0)

@@ -2,6 +2,10 @@ import warnings
 from pathlib import Path
 
 import pytest
+import torch
+
+# Tests use small batches: on a 2-core machine one thread is several times faster for them.
+torch.set_num_threads(1)
 
 warnings.filterwarnings("ignore", message=".*environment's reward functions were updated.*")
 

@@ -196,8 +196,11 @@ def _train(cmd: Train) -> None:
         return
     if not cmd.dataset.exists():
         raise CTPError(f"dataset {cmd.dataset} does not exist")
+    from ctp import distributed
+
     run = train(cfg, cmd.dataset, cmd.out, stages=cmd.stages, progress=cmd.progress)
-    print(f"trained {', '.join(cmd.stages)} into {run}")
+    if distributed.is_main():
+        print(f"trained {', '.join(cmd.stages)} into {run}")
 
 
 def _evaluate(cmd: Evaluate) -> None:
@@ -265,6 +268,23 @@ def _parse(argv: list[str]):
     return None
 
 
+def _set_threads() -> None:
+    """CPU threads for torch: $CTP_THREADS, else 1 on machines with at most 2 cores.
+
+    On the 2-core machines this project is measured on, one thread trains the demo's teacher
+    3.5 times faster than two (26 against 7.5 steps/s, docs/presets.md).
+    """
+    import torch
+
+    wanted = os.environ.get("CTP_THREADS")
+    if wanted:
+        if not wanted.isdigit() or int(wanted) < 1:
+            raise CTPError(f"CTP_THREADS={wanted!r} is not a positive integer")
+        torch.set_num_threads(int(wanted))
+    elif (os.cpu_count() or 1) <= 2:
+        torch.set_num_threads(1)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the `ctp` console script and `python -m ctp`."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -276,6 +296,7 @@ def main(argv: list[str] | None = None) -> None:
 
     warnings.filterwarnings("ignore")
     try:
+        _set_threads()
         cmd = _parse(argv)
         if cmd is None:
             raise CTPError(f"unknown command {argv[0]!r}; run `ctp --help`")

@@ -37,6 +37,20 @@ def inpaint(x: Tensor, cond: Condition | None) -> Tensor:
     return x
 
 
+def network_input(x: Tensor, c_in: Tensor, cond: Condition | None) -> Tensor:
+    """c_in * x for the backbone, with the known states at data scale.
+
+    With noise levels up to sigma_max = 80, c_in = 1 / sqrt(sigma^2 + sigma_data^2) would shrink
+    an inpainted state by up to 160x, so the network could hardly read the condition at high
+    noise. Known states therefore enter unscaled (docs/choices.md).
+    c_in: (B, 1, 1). Returns (B, H, D).
+    """
+    scaled = c_in * x
+    if cond is None:
+        return scaled
+    return inpaint(scaled, cond)
+
+
 def free_mask(horizon: int, cond: Condition | None, *, device=None) -> Tensor:
     """(1, H, 1) weights: 0 on the indices `cond` inpaints (no loss there), 1 elsewhere."""
     mask = torch.ones(1, horizon, 1, device=device)

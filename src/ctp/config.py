@@ -82,6 +82,12 @@ class TrainConfig:
     """Critic V (paper: lr 3e-4; steps not given, DV's 200k)."""
     teacher_ema: float = 0.999
     """EMA decay of the teacher weights used for sampling and distillation."""
+    student_ema: float = 0.999
+    """EMA decay of the student weights used for sampling (separate from the CTM target)."""
+    ema_rampup: float = 0.05
+    """EDM's EMA ramp-up: the half-life is at most this share of the steps so far (0 disables)."""
+    compile: bool = False
+    """torch.compile the teacher's and student's training forward (docs/scale-out.md)."""
     grad_clip: float = 1.0
     """Gradient-norm clip for every stage (0 disables)."""
     checkpoint_every: int = 5_000
@@ -179,35 +185,37 @@ def preset(name: str, env_id: str) -> RunConfig:
 
 
 def _cpu(base: RunConfig) -> RunConfig:
-    """About an hour per maze on 2 CPU cores: a narrower network, fewer steps, a coarser CTM grid."""
+    """About an hour per maze on 2 CPU cores (docs/presets.md)."""
     return replace(
         base,
-        model=replace(base.model, d_model=128),
-        ctm=replace(CTMConfig(), num_bins=18, max_heun_steps=6, gan_start_step=6_000),
+        model=replace(base.model, d_model=96),
+        edm=replace(base.edm, high_noise_fraction=0.5),
+        ctm=replace(CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=1_000),
         train=replace(
             base.train,
-            teacher=StageConfig(steps=20_000, lr=2e-4, batch_size=128),
-            student=StageConfig(steps=8_000, lr=5e-5, batch_size=128),
-            inverse_dynamics=StageConfig(steps=10_000, lr=3e-4, batch_size=256),
-            critic=StageConfig(steps=10_000, lr=3e-4, batch_size=256),
-            checkpoint_every=1_000,
+            teacher=StageConfig(steps=15_000, lr=3e-4, batch_size=128),
+            student=StageConfig(steps=2_000, lr=1e-4, batch_size=64),
+            inverse_dynamics=StageConfig(steps=10_000, lr=1e-3, batch_size=256),
+            critic=StageConfig(steps=10_000, lr=1e-3, batch_size=256),
+            checkpoint_every=500,
         ),
     )
 
 
 def _demo(base: RunConfig) -> RunConfig:
-    """A few minutes on 2 CPU cores, for `ctp demo`."""
+    """About five minutes of training on 2 CPU cores, for `ctp demo` (docs/presets.md)."""
     return replace(
         base,
-        model=replace(base.model, d_model=96, heads=4),
-        ctm=replace(CTMConfig(), num_bins=18, max_heun_steps=4, gan_start_step=1_200),
+        model=replace(base.model, d_model=64),
+        edm=replace(base.edm, high_noise_fraction=0.5),
+        ctm=replace(CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=400),
         heads=replace(base.heads, inverse_dynamics_hidden=256),
         train=replace(
             base.train,
             teacher=StageConfig(steps=3_000, lr=5e-4, batch_size=64),
-            student=StageConfig(steps=1_500, lr=5e-5, batch_size=64),
-            inverse_dynamics=StageConfig(steps=3_000, lr=1e-3, batch_size=256),
-            critic=StageConfig(steps=3_000, lr=1e-3, batch_size=256),
+            student=StageConfig(steps=600, lr=2e-4, batch_size=64),
+            inverse_dynamics=StageConfig(steps=2_000, lr=1e-3, batch_size=256),
+            critic=StageConfig(steps=2_000, lr=1e-3, batch_size=256),
             checkpoint_every=500,
             log_every=50,
         ),

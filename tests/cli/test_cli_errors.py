@@ -157,3 +157,19 @@ def test_data_info_json_keys(capsys, umaze_dataset):
     info = json.loads(capsys.readouterr().out)
     assert {"format", "episodes", "transitions", "obs_dim", "act_dim"} <= info.keys()
     assert info["obs_dim"] == 4 and info["act_dim"] == 2 and info["transitions"] == 6000
+
+
+def test_action_dimension_mismatch(capsys, tmp_path):
+    path = write_d4rl(tmp_path / "act.hdf5", actions=np.zeros((50, 3), np.float32))
+    code, _, err = run_cli(
+        capsys,
+        "train",
+        "maze2d-umaze-v1",
+        "--dataset",
+        str(path),
+        "--out",
+        str(tmp_path / "run"),
+        "--preset",
+        "tiny",
+    )
+    assert_one_line_error(code, err, "act.hdf5", "action dimension 3", "expects 2")

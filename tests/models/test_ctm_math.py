@@ -1,7 +1,9 @@
 """CTM student math: G(x, t, t) = x, inpainting, gradients of the CTM loss, the EMA direction."""
 
 import copy
+import math
 
+import pytest
 import torch
 
 from ctp.conditioning import Condition
@@ -99,3 +101,16 @@ def test_ema_moves_target_toward_online_by_one_minus_mu():
     ema_update(target, online, mu=0.9)
     for p in target.parameters():
         torch.testing.assert_close(p, torch.full_like(p, 0.1))
+
+
+def test_ema_ramp_up_follows_edm_and_reaches_mu():
+    from ctp.training.ema import ema_decay
+
+    mu = 0.999
+    halflife = math.log(0.5) / math.log(mu)
+    # Early on the half-life is 5 % of the steps so far: 0.5 ** (1 / (0.05 * 100)) at step 99.
+    assert ema_decay(99, mu, 0.05) == pytest.approx(0.5 ** (1 / 5.0))
+    assert ema_decay(99, mu, 0.05) < mu
+    late = int(halflife / 0.05) + 10
+    assert ema_decay(late, mu, 0.05) == pytest.approx(mu)
+    assert ema_decay(5, mu, 0.0) == mu

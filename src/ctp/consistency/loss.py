@@ -6,6 +6,7 @@ G_theta the online student, G_sg the stop-gradient EMA target, D_phi the teacher
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -15,6 +16,7 @@ from torch.nn import functional as F
 
 from ctp.conditioning import Condition, free_mask, inpaint
 from ctp.consistency.precond import CTMPrecond
+from ctp.diffusion.loss import sample_sigma
 from ctp.diffusion.precond import EDMConfig, EDMPrecond, edm_loss_weight
 from ctp.diffusion.sampler import heun_solve, karras_sigmas
 
@@ -152,15 +154,6 @@ class DSMLoss:
     def __init__(self, cfg: CTMConfig, edm: EDMConfig):
         self.cfg, self.edm = cfg, edm
 
-    def sample_sigma(self, B: int, generator: torch.Generator | None, device) -> Tensor:
-        edm = self.edm
-        lognormal = (torch.randn(B, generator=generator) * edm.P_std + edm.P_mean).exp()
-        xi = torch.rand(B, generator=generator) * 0.7
-        lo, hi = edm.sigma_min ** (1 / edm.rho), edm.sigma_max ** (1 / edm.rho)
-        high = (hi + xi * (lo - hi)) ** edm.rho
-        use_high = torch.rand(B, generator=generator) < self.cfg.dsm_high_noise_fraction
-        return torch.where(use_high, high, lognormal).to(device)
-
     def __call__(
         self,
         student: CTMPrecond,
@@ -170,7 +163,7 @@ class DSMLoss:
         generator: torch.Generator | None = None,
     ) -> Tensor:
         B, H, _ = x0.shape
-        sigma = self.sample_sigma(B, generator, x0.device)
+        sigma = sample_sigma(B, self.edm, self.cfg.dsm_high_noise_fraction, generator).to(x0.device)
         noise = torch.randn(x0.shape, generator=generator).to(x0.device)
         x_t = inpaint(x0 + sigma[:, None, None] * noise, cond)
         g_x = student.g(x_t, sigma, sigma, cond)
@@ -189,9 +182,20 @@ def discriminator_hinge_loss(d_real: Tensor, d_fake: Tensor) -> Tensor:
 
 
 def adaptive_weight(
-    main: Tensor, other: Tensor, last_layer: Tensor, *, lo: float, hi: float
+    main: Tensor,
+    other: Tensor,
+    last_layer: Tensor,
+    *,
+    lo: float,
+    hi: float,
+    reduce: Callable[[Tensor], Tensor] | None = None,
 ) -> Tensor:
-    """||grad_last main|| / (||grad_last other|| + 1e-4), clamped to [lo, hi] and detached."""
+    """||grad_last main|| / (||grad_last other|| + 1e-4), clamped to [lo, hi] and detached.
+
+    `reduce` is applied to each last-layer gradient first (e.g. a mean over processes).
+    """
     g_main = torch.autograd.grad(main, last_layer, retain_graph=True)[0]
     g_other = torch.autograd.grad(other, last_layer, retain_graph=True)[0]
+    if reduce is not None:
+        g_main, g_other = reduce(g_main), reduce(g_other)
     return (g_main.norm() / (g_other.norm() + 1e-4)).clamp(lo, hi).detach()

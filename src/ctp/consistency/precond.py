@@ -13,7 +13,7 @@ import copy
 
 from torch import Tensor, nn
 
-from ctp.conditioning import Condition, inpaint
+from ctp.conditioning import Condition, inpaint, network_input
 from ctp.diffusion.precond import EDMConfig, EDMPrecond, edm_scalings
 from ctp.nets.transformer import PlanTransformer
 
@@ -40,7 +40,8 @@ class CTMPrecond(nn.Module):
         x = inpaint(x, cond)
         c_skip, c_out, c_in, c_noise = edm_scalings(t, self.cfg)
         c_noise_s = edm_scalings(s, self.cfg)[3]
-        F_x = self.net(c_in[:, None, None] * x, c_noise, c_noise_s)
+        first = None if cond is None else cond.first
+        F_x = self.net(network_input(x, c_in[:, None, None], cond), c_noise, c_noise_s, first)
         g_x = c_skip[:, None, None] * x + c_out[:, None, None] * F_x
         return inpaint(g_x, cond)
 

@@ -97,6 +97,16 @@ def check_obs_dim(dataset: OfflineDataset, expected: int, env_id: str) -> None:
         )
 
 
+def check_act_dim(dataset: OfflineDataset, expected: int, env_id: str) -> None:
+    """Raise a CTPError when the dataset's action width is not the environment's."""
+    if dataset.act_dim != expected:
+        source = dataset.metadata.get("source_path", "(in memory)")
+        raise CTPError(
+            f"dataset {source} has action dimension {dataset.act_dim} "
+            f"but environment {env_id} expects {expected}"
+        )
+
+
 def _peek_d4rl(path: Path) -> tuple[bool, str | None]:
     """Whether a flat file has `timeouts`, and the env id it names (attribute or metadata)."""
     with open_hdf5(path) as f:

@@ -6,11 +6,26 @@ import torch
 from torch import Tensor
 
 from ctp.conditioning import Condition, free_mask, inpaint
-from ctp.diffusion.precond import EDMPrecond, edm_loss_weight
+from ctp.diffusion.precond import EDMConfig, EDMPrecond, edm_loss_weight
+
+
+def sample_sigma(
+    B: int, cfg: EDMConfig, high_fraction: float, generator: torch.Generator | None
+) -> Tensor:
+    """Training noise levels (B,): log-normal(P_mean, P_std^2), and with probability
+    `high_fraction` instead the Karras map of xi ~ U[0, 0.7], i.e. the high-noise part of the grid
+    (the CTM reference's half-log-normal, half-uniform sampler). Drawn on the CPU generator."""
+    lognormal = (torch.randn(B, generator=generator) * cfg.P_std + cfg.P_mean).exp()
+    if high_fraction <= 0:
+        return lognormal
+    xi = torch.rand(B, generator=generator) * 0.7
+    lo, hi = cfg.sigma_min ** (1 / cfg.rho), cfg.sigma_max ** (1 / cfg.rho)
+    high = (hi + xi * (lo - hi)) ** cfg.rho
+    return torch.where(torch.rand(B, generator=generator) < high_fraction, high, lognormal)
 
 
 class EDMLoss:
-    """lambda(sigma) * ||D_phi(x_0 + sigma n, sigma) - x_0||^2, sigma ~ logN(P_mean, P_std^2).
+    """lambda(sigma) * ||D_phi(x_0 + sigma n, sigma) - x_0||^2, sigma from `sample_sigma`.
 
     Returns the unreduced loss (B, H, obs_dim), zero on inpainted indices; the trainer reduces it.
     """
@@ -26,7 +41,7 @@ class EDMLoss:
         cfg = model.cfg
         B, H, _ = x0.shape
         # Draw on the CPU generator so runs are reproducible on every device.
-        sigma = (torch.randn(B, generator=generator) * cfg.P_std + cfg.P_mean).exp().to(x0.device)
+        sigma = sample_sigma(B, cfg, cfg.high_noise_fraction, generator).to(x0.device)
         noise = torch.randn(x0.shape, generator=generator).to(x0.device)
         x_t = inpaint(x0 + sigma[:, None, None] * noise, cond)
         D_x = model(x_t, sigma, cond)

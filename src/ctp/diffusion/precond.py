@@ -16,7 +16,7 @@ from typing import Literal
 
 from torch import Tensor, nn
 
-from ctp.conditioning import Condition, inpaint
+from ctp.conditioning import Condition, inpaint, network_input
 
 Scalings = Literal["boundary", "edm"]
 
@@ -37,6 +37,8 @@ class EDMConfig:
     """Mean of log(sigma) in the teacher's log-normal training distribution."""
     P_std: float = 1.2
     """Standard deviation of log(sigma) in the teacher's training distribution."""
+    high_noise_fraction: float = 0.0
+    """Share of teacher sigmas drawn from the Karras map of U[0, 0.7] instead (0: EDM, the paper)."""
     scalings: Scalings = "boundary"
     """c_skip/c_out: "boundary" (exact c_skip(eps)=1, c_out(eps)=0, the paper's text) or "edm"."""
     clip_denoised: bool = True
@@ -74,6 +76,7 @@ class EDMPrecond(nn.Module):
         """x (B, H, obs_dim), sigma (B,) -> D_x (B, H, obs_dim)."""
         x = inpaint(x, cond)
         c_skip, c_out, c_in, c_noise = (c[:, None, None] for c in edm_scalings(sigma, self.cfg))
-        F_x = self.net(c_in * x, c_noise[:, 0, 0])
+        first = None if cond is None else cond.first
+        F_x = self.net(network_input(x, c_in, cond), c_noise[:, 0, 0], None, first)
         D_x = c_skip * x + c_out * F_x
         return inpaint(D_x, cond)

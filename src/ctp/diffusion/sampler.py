@@ -55,6 +55,11 @@ def heun_solve(
     an Euler step (EDM's rule), so a grid of K points plus a final 0 costs 2K - 1 evaluations.
     """
     B = x.shape[0]
+    # Which intervals take a Heun step is read once from a CPU copy, so that sampling from a CPU
+    # grid never waits on the device (and can be captured in a CUDA graph).
+    grid = sigmas if sigmas.device.type == "cpu" else sigmas.detach().cpu()
+    heun = (grid.reshape(-1, grid.shape[-1])[:, 1:] > 0).all(dim=0).tolist()
+    sigmas = sigmas.to(x.device)
     if sigmas.ndim == 1:
         sigmas = sigmas[None].expand(B, -1)  # (B, K + 1)
     x = inpaint(x, cond)
@@ -63,7 +68,7 @@ def heun_solve(
         t_, u_ = t[:, None, None], u[:, None, None]
         d = (x - denoiser(x, t, cond)) / t_
         x_next = x + (u_ - t_) * d
-        if bool((u > 0).all()):
+        if heun[i]:
             d_next = (x_next - denoiser(x_next, u, cond)) / u_
             x_next = x + (u_ - t_) * (d + d_next) / 2
         x = inpaint(x_next, cond)
@@ -86,7 +91,7 @@ def heun_sample(
     x_T: (B, H, D) drawn from N(0, sigma_max^2 I). Costs 2 * steps - 1 denoiser evaluations.
     With `clip`, every denoised estimate is clamped to [-1, 1].
     """
-    grid = karras_sigmas(steps, sigma_min, sigma_max, rho, device=x_T.device)
+    grid = karras_sigmas(steps, sigma_min, sigma_max, rho)  # on the CPU: see heun_solve
     grid = torch.cat([grid, grid.new_zeros(1)])
     if clip:
         return heun_solve(lambda x, s, c: denoiser(x, s, c).clamp(-1, 1), x_T, grid, cond)

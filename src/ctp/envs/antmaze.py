@@ -37,6 +37,8 @@ Minari's D4RL/antmaze datasets were recorded differently: in gymnasium's own fra
 goal. Their observation is `[achieved_goal, observation]` (29, `flatten_minari_observation`).
 Those ids are separate tasks here whose env uses that frame (`frame="minari"`), with D4RL's start
 and goal cells (Minari's own eval_env_spec may use others) and D4RL's success rule.
+`adapt_antmaze_dataset` flattens a Minari file's observations for those tasks and refuses them
+for the D4RL-frame tasks.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ import contextlib
 import io
 import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any, Literal
 
@@ -53,7 +55,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from ctp.envs.registry import TaskInfo
+from ctp.data.episodes import OfflineDataset
+from ctp.envs.registry import TaskInfo, adapted_dataset, dataset_source, minari_layout
 from ctp.errors import CTPError
 
 Frame = Literal["d4rl", "minari"]
@@ -201,6 +204,57 @@ def sample_d4rl_goal(layout: AntMazeLayout, rng: np.random.Generator) -> np.ndar
 def flatten_minari_observation(achieved_goal: np.ndarray, observation: np.ndarray) -> np.ndarray:
     """Minari / gymnasium dict parts (..., 2) and (..., 27) -> flat (..., 29) [xy, rest]."""
     return np.concatenate([np.asarray(achieved_goal), np.asarray(observation)], axis=-1)
+
+
+def adapt_antmaze_dataset(
+    dataset: OfflineDataset, maze: str, frame: Frame, minari_id: str
+) -> OfflineDataset:
+    """A Minari D4RL/antmaze dataset -> the 29-dim layout; other files as they are.
+
+    Minari's Dict observation, read as observations (T, 27) plus extras achieved_goal (T, 2) and
+    desired_goal (T, 2), becomes `flatten_minari_observation(achieved_goal, observation)`
+    (T, 29), still in gymnasium-robotics' frame, for the Minari tasks (`frame="minari"`). A file
+    without a Dict observation (D4RL's, ctp's) is returned unchanged for `check_obs_dim`.
+    `minari_id` is the task's Minari dataset id, named in the error for a D4RL-frame task.
+
+    Raises:
+        CTPError: Minari data for a D4RL-frame task (a mirrored world with other dynamics: the
+            message names the Minari task to train instead), a Minari file of another ant maze,
+            or another Dict layout.
+    """
+    layout = minari_layout(dataset)
+    if layout is None:
+        return dataset
+    source = dataset_source(dataset)
+    achieved = dataset.episodes[0].extras.get("achieved_goal")
+    if layout != {"observation": OBS_DIM - 2} or achieved is None or achieved.shape[-1] != 2:
+        raise CTPError(
+            f"dataset {source} has Minari observation keys {sorted(layout)}; antmaze expects "
+            f"Minari's layout (observation {OBS_DIM - 2}, achieved_goal 2, desired_goal 2)"
+        )
+    recorded_maze = MAZE_OF_TASK.get(dataset.env_id or "")
+    if recorded_maze is not None and recorded_maze != maze:
+        raise CTPError(
+            f"dataset {source} is {dataset.env_id} ({recorded_maze} maze), not {maze} maze data"
+        )
+    if frame == "d4rl":
+        hint = dataset.env_id if dataset.env_id in MINARI_IDS.values() else minari_id
+        raise CTPError(
+            f"dataset {source} is Minari antmaze data (gymnasium-robotics frame and dynamics); "
+            f"train the Minari task {hint} instead of a D4RL antmaze id"
+        )
+    episodes = [
+        replace(
+            e,
+            observations=flatten_minari_observation(
+                e.extras["achieved_goal"], e.observations
+            ).astype(np.float32),  # (T, 27) -> (T, 29)
+        )
+        for e in dataset.episodes
+    ]
+    return adapted_dataset(
+        dataset, episodes, f"Minari antmaze ({maze}): [achieved_goal, observation]"
+    )
 
 
 def apply_d4rl_dynamics(model: Any) -> None:
@@ -358,6 +412,7 @@ def _task(maze: str, dataset: str, frame: Frame) -> TaskInfo:
         gamma=0.99,
         score_mode="success",
         aliases=(),
+        adapt_dataset=partial(adapt_antmaze_dataset, maze=maze, frame=frame, minari_id=minari_name),
         sources={
             "obs_dim": "D4RL ant.AntEnv._get_obs (expose_all_qpos): qpos[:15] + qvel[:14]",
             "act_dim": "D4RL ant.xml: 8 motors",
@@ -393,3 +448,10 @@ TASKS: tuple[TaskInfo, ...] = tuple(
 MINARI_IDS: dict[str, str] = dict(
     _names(maze, dataset) for maze, datasets in _DATASETS.items() for dataset in datasets
 )
+# Every antmaze task id (D4RL and Minari) -> its maze.
+MAZE_OF_TASK: dict[str, str] = {
+    name: maze
+    for maze, datasets in _DATASETS.items()
+    for dataset in datasets
+    for name in _names(maze, dataset)
+}

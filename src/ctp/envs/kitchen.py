@@ -29,6 +29,10 @@ rebuild is exact, velocities are dropped. What is only approximated:
 Reward, as in D4RL: the number of the task's subtasks first completed at this step (each counts
 once; a completed subtask is removed), so an episode's return is at most 4. The episode
 terminates when all four are done and is truncated at 280 steps.
+
+Minari's D4RL/kitchen datasets store the nested Dict observation; the reader concatenates all
+its leaves (83 for four subtasks) and `adapt_kitchen_dataset` keeps `observation` and rebuilds
+D4RL's 60 entries from it.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ import contextlib
 import io
 import warnings
 from collections.abc import Sequence
+from dataclasses import replace
 from functools import partial
 from typing import Any
 
@@ -44,7 +49,9 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from ctp.envs.registry import TaskInfo
+from ctp.data.episodes import OfflineDataset
+from ctp.envs.registry import TaskInfo, adapted_dataset, dataset_source, minari_layout
+from ctp.errors import CTPError
 
 MAX_EPISODE_STEPS = 280  # D4RL d4rl/kitchen/__init__.py, FrankaKitchen-v1 default
 NOISE_RATIO = 0.1  # D4RL KitchenV0.robot_noise_ratio, applied to robot and objects
@@ -98,6 +105,50 @@ def d4rl_kitchen_observation(observation: np.ndarray, tasks: Sequence[str]) -> n
     robot_qpos = observation[..., :N_ROBOT]
     object_qpos = observation[..., 2 * N_ROBOT : 2 * N_ROBOT + N_OBJECT]
     return np.concatenate([robot_qpos, object_qpos, goal], axis=-1)  # (..., 60)
+
+
+def adapt_kitchen_dataset(dataset: OfflineDataset, tasks: Sequence[str]) -> OfflineDataset:
+    """A Minari D4RL/kitchen dataset -> D4RL's 60-dim layout; other files as they are.
+
+    The Minari reader concatenates the Dict observation's leaves in sorted key order
+    (`achieved_goal/*`, `desired_goal/*`, `observation`: (T, 83) for four subtasks); this slices
+    out `observation` (T, 59) and maps it with `d4rl_kitchen_observation(., tasks)` (T, 60). A
+    file without a Dict observation (D4RL's, ctp's) is returned unchanged for `check_obs_dim`.
+
+    Raises:
+        CTPError: a Dict layout without a 59-wide `observation`, or a file whose subtasks (its
+            `desired_goal/<subtask>` keys) are not `tasks`.
+    """
+    layout = minari_layout(dataset)
+    if layout is None:
+        return dataset
+    source = dataset_source(dataset)
+    if layout.get("observation") != GYM_OBS_DIM:
+        raise CTPError(
+            f"dataset {source} has Minari observation keys {sorted(layout)}; kitchen expects "
+            f"FrankaKitchen-v1's, with an 'observation' of width {GYM_OBS_DIM}"
+        )
+    recorded = sorted(key.split("/", 1)[1] for key in layout if key.startswith("desired_goal/"))
+    if recorded and recorded != sorted(tasks):
+        raise CTPError(
+            f"dataset {source} has subtasks {', '.join(recorded)}; this task's are "
+            f"{', '.join(sorted(tasks))}"
+        )
+    start = 0
+    for key, width in layout.items():
+        if key == "observation":
+            break
+        start += width
+    episodes = [
+        replace(
+            e,
+            observations=d4rl_kitchen_observation(
+                e.observations[:, start : start + GYM_OBS_DIM], tasks
+            ).astype(np.float32),  # (T, 83) -> (T, 59) -> (T, 60)
+        )
+        for e in dataset.episodes
+    ]
+    return adapted_dataset(dataset, episodes, "Minari kitchen: observation -> D4RL's 60 entries")
 
 
 class D4RLKitchenObservation(gymnasium.ObservationWrapper):
@@ -170,6 +221,7 @@ def _task(dataset: str) -> TaskInfo:
         gamma=0.997,
         score_mode="kitchen",
         aliases=(f"D4RL/kitchen/{dataset}-v2",),
+        adapt_dataset=partial(adapt_kitchen_dataset, tasks=tasks),
         sources={
             "obs_dim": "D4RL kitchen_multitask_v0._get_obs: qpos 9 + object qpos 21 + goal 30",
             "act_dim": "FrankaKitchen-v1 action space (9 joint velocities in [-1, 1])",

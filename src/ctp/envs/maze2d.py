@@ -10,13 +10,20 @@ where (x, y, vx, vy) is gymnasium-robotics' state and (q0, q1, v0, v1) is D4RL's
 In D4RL's frame q ≈ (row, col) of the cell: the integer point (i, j) lies 0.2 past the centre of
 cell (i, j) in both coordinates (D4RL's particle body sits at (1.2, 1.2), its walls at (i+1, j+1)),
 so cell (i, j) covers [i - 0.7, i + 0.3] × [j - 0.7, j + 0.3].
+
+Minari's D4RL/pointmaze datasets were recorded in gymnasium-robotics' frame, with the Dict
+observation {observation (x, y, vx, vy), achieved_goal, desired_goal}; `adapt_pointmaze_dataset`
+maps them into D4RL's frame with the relations above.
 """
 
 from __future__ import annotations
 
 import contextlib
+import io
+import json
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from functools import cached_property, partial
 from typing import Any, ClassVar
@@ -26,7 +33,8 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from ctp.envs.registry import TaskInfo
+from ctp.data.episodes import Episode, OfflineDataset
+from ctp.envs.registry import TaskInfo, adapted_dataset, dataset_source, minari_layout
 from ctp.errors import CTPError
 
 # D4RL's maze strings (d4rl/pointmaze/maze_model.py): "#" wall, "O" empty, "G" goal, "\" new row.
@@ -123,6 +131,11 @@ MAZES: dict[str, MazeLayout] = {
     "large": MazeLayout.from_d4rl("large", LARGE_MAZE),
 }
 MAX_EPISODE_STEPS = {"umaze": 300, "medium": 600, "large": 800}  # D4RL maze2d-*-v1
+GYM_IDS = {
+    "umaze": "PointMaze_UMaze-v3",
+    "medium": "PointMaze_Medium-v3",
+    "large": "PointMaze_Large-v3",
+}
 
 
 def d4rl_from_gym(state: np.ndarray, layout: MazeLayout) -> np.ndarray:
@@ -286,6 +299,119 @@ class Maze2DEnv(gymnasium.Env):
         return math.hypot(obs[0] - self._goal[0], obs[1] - self._goal[1])
 
 
+def make_maze2d_env(
+    maze: str,
+    *,
+    max_episode_steps: int | None = None,
+    native: bool = False,
+    **kwargs: Any,
+) -> gymnasium.Env:
+    """`Maze2DEnv(maze)`, or with `native` gymnasium-robotics' PointMaze on the same map.
+
+    The native env (Dict observation in gymnasium-robotics' frame, a fixed goal within 0.25 of
+    the centre of D4RL's goal cell) is what Minari's D4RL/pointmaze datasets record. `kwargs` go
+    to either constructor.
+    """
+    if not native:
+        return Maze2DEnv(maze, max_episode_steps=max_episode_steps, **kwargs)
+    if maze not in MAZES:
+        raise CTPError(f"unknown maze {maze!r}; known mazes: {', '.join(MAZES)}")
+    with contextlib.redirect_stderr(io.StringIO()):
+        import gymnasium_robotics  # prints a notice about Adroit rewards on first import
+    gymnasium.register_envs(gymnasium_robotics)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        env = gymnasium.make(
+            GYM_IDS[maze],
+            maze_map=MAZES[maze].gym_maze_map(),
+            continuing_task=True,
+            reset_target=False,
+            max_episode_steps=max_episode_steps or MAX_EPISODE_STEPS[maze],
+            **kwargs,
+        )
+    with contextlib.suppress(OSError):
+        os.unlink(env.unwrapped.tmp_xml_file_path)
+    return env
+
+
+def d4rl_action_from_gym(action: np.ndarray) -> np.ndarray:
+    """gymnasium-robotics actions (..., 2) (g0, g1) -> D4RL actions (-g1, g0), same shape.
+
+    Inverse of `action_gym = (a1, -a0)`.
+    """
+    action = np.asarray(action)
+    return np.stack([-action[..., 1], action[..., 0]], axis=-1)
+
+
+def adapt_pointmaze_dataset(dataset: OfflineDataset, maze: str) -> OfflineDataset:
+    """A Minari D4RL/pointmaze dataset -> D4RL's maze2d layout; other files as they are.
+
+    Minari's Dict observation, read as observations (T, 4) = (x, y, vx, vy) plus extras
+    achieved_goal (T, 2) and desired_goal (T, 2), all in gymnasium-robotics' frame, becomes
+    observations (T, 4) = (q0, q1, v0, v1) and goals (T, 2) in D4RL's frame (`d4rl_from_gym`);
+    actions (T, 2) become `d4rl_action_from_gym` of them. A file without a Dict observation
+    (D4RL's, ctp's, a Box-observation Minari file) is returned unchanged, for `check_obs_dim`
+    to judge.
+
+    Raises:
+        CTPError: another Dict layout, or a Minari file whose recorded maze (its env_spec's
+            maze_map) is not `maze`.
+    """
+    layout = minari_layout(dataset)
+    if layout is None:
+        return dataset
+    source = dataset_source(dataset)
+    extras = dataset.episodes[0].extras
+    widths = {
+        key: extras[key].shape[-1] for key in ("achieved_goal", "desired_goal") if key in extras
+    }
+    if layout != {"observation": 4} or widths != {"achieved_goal": 2, "desired_goal": 2}:
+        raise CTPError(
+            f"dataset {source} has Minari observation keys {sorted(layout)} with widths "
+            f"{[*layout.values(), *widths.values()]}; maze2d expects Minari's pointmaze layout "
+            "(observation 4, achieved_goal 2, desired_goal 2)"
+        )
+    grid = MAZES[maze]
+    walls = _recorded_walls(dataset)
+    if walls is not None and not np.array_equal(walls, grid.walls):
+        raise CTPError(
+            f"dataset {source} was recorded in a {walls.shape[0]}x{walls.shape[1]} maze that is "
+            f"not D4RL's {maze} maze ({grid.height}x{grid.width}); pick the matching maze2d task"
+        )
+    episodes = [
+        Episode(
+            observations=d4rl_from_gym(e.observations, grid).astype(np.float32),  # (T, 4)
+            actions=d4rl_action_from_gym(e.actions).astype(np.float32),  # (T, 2)
+            rewards=e.rewards,
+            terminals=e.terminals,
+            timeouts=e.timeouts,
+            extras={
+                **e.extras,
+                "achieved_goal": d4rl_from_gym(e.extras["achieved_goal"], grid),  # (T, 2)
+                "desired_goal": d4rl_from_gym(e.extras["desired_goal"], grid),  # (T, 2)
+            },
+        )
+        for e in dataset.episodes
+    ]
+    how = f"Minari pointmaze ({maze}): gymnasium-robotics frame -> D4RL frame"
+    return adapted_dataset(dataset, episodes, how)
+
+
+def _recorded_walls(dataset: OfflineDataset) -> np.ndarray | None:
+    """(H, W) bool walls of the maze_map in a Minari file's env_spec, or None if it has none."""
+    spec = dataset.metadata.get("env_spec")
+    if isinstance(spec, str):
+        try:
+            spec = json.loads(spec)
+        except ValueError:
+            return None
+    kwargs = spec.get("kwargs") if isinstance(spec, dict) else None
+    maze_map = kwargs.get("maze_map") if isinstance(kwargs, dict) else None
+    if not maze_map:
+        return None
+    return np.array([[cell == 1 for cell in row] for row in maze_map], dtype=bool)
+
+
 _PAPER = "CTP paper appendix (hyper-parameters)"
 _D4RL_INFOS = "D4RL d4rl/infos.py REF_MIN_SCORE / REF_MAX_SCORE"
 _SOURCES = {
@@ -311,7 +437,7 @@ def _task(name: str, maze: str, ref_min: float, ref_max: float, alias: str) -> T
         max_episode_steps=MAX_EPISODE_STEPS[maze],
         ref_min_score=ref_min,
         ref_max_score=ref_max,
-        make_env=partial(Maze2DEnv, maze),
+        make_env=partial(make_maze2d_env, maze),
         horizon=32,
         stride=15,
         depth=2,
@@ -320,6 +446,7 @@ def _task(name: str, maze: str, ref_min: float, ref_max: float, alias: str) -> T
         score_mode="sum",
         aliases=(alias,),
         sources=dict(_SOURCES),
+        adapt_dataset=partial(adapt_pointmaze_dataset, maze=maze),
     )
 
 

@@ -123,9 +123,7 @@ def dataset_source(dataset: OfflineDataset) -> str:
     return str(dataset.metadata.get("source_path", "(in memory)"))
 
 
-def adapted_dataset(
-    dataset: OfflineDataset, episodes: list[Episode], how: str
-) -> OfflineDataset:
+def adapted_dataset(dataset: OfflineDataset, episodes: list[Episode], how: str) -> OfflineDataset:
     """A copy of `dataset` holding the converted `episodes`, its metadata saying `how`.
 
     The Minari observation layout is dropped from the metadata, so adapting twice is a no-op.

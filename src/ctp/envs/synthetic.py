@@ -12,9 +12,10 @@ attribute `note` (and Minari's `metadata.json` "note") is `PIPELINE_NOTE`.
 * layout="minari": a dataset directory `out/` with `data/main_data.hdf5` (groups `episode_<i>`
   holding `observations` with T+1 rows, a group of datasets for dict observations, `actions`,
   `rewards`, `terminations`, `truncations`, `infos/<key>` with T+1 rows) and `metadata.json`.
-  Observations are what Minari records: the gymnasium env's own observation (AntMaze's
-  {observation, achieved_goal, desired_goal} in gymnasium's frame, FrankaKitchen's nested goal
-  dicts, flat Boxes elsewhere). A D4RL antmaze id is recorded under its Minari counterpart.
+  Observations are what Minari records: the gymnasium env's own observation (PointMaze's and
+  AntMaze's {observation, achieved_goal, desired_goal} in gymnasium's frame, FrankaKitchen's
+  nested goal dicts, flat Boxes elsewhere), and PointMaze actions in gymnasium's frame. A D4RL
+  antmaze id is recorded under its Minari counterpart.
 """
 
 from __future__ import annotations
@@ -164,7 +165,7 @@ def _write_d4rl(task: TaskInfo, episodes: int, max_steps: int, seed: int, out: P
 def _write_minari(task: TaskInfo, episodes: int, max_steps: int, seed: int, out: Path) -> Path:
     dataset_id = minari_dataset_id(task)
     minari_task = get_task(dataset_id)
-    native = {"native": True} if minari_task.domain in ("antmaze", "kitchen") else {}
+    native = {"native": True} if minari_task.domain in ("maze2d", "antmaze", "kitchen") else {}
     env = minari_task.make_env(**native)
     spec = env.spec.to_json() if env.spec is not None else None
     extra = _antmaze_state if minari_task.domain == "antmaze" else None

@@ -33,7 +33,7 @@ def evaluate_run(
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise CTPError(f"run folder {run_dir} does not exist")
-    cfg, _ = read_run_config(run_dir)
+    cfg, meta = read_run_config(run_dir)
     planner = Planner.from_run(
         run_dir,
         device=device,
@@ -59,7 +59,13 @@ def evaluate_run(
         cfg.env_id,
         episodes,
         seed,
-        {"run_dir": str(run_dir), "schedule": planner.schedule, **(extra or {})},
+        {
+            "run_dir": str(run_dir),
+            "schedule": planner.schedule,
+            # Data that is not a real D4RL dataset says so in every result trained on it.
+            **({"note": meta["dataset_note"]} if meta.get("dataset_note") else {}),
+            **(extra or {}),
+        },
     )
     out = Path(out) if out is not None else run_dir / f"eval-{sampler}-{planner.steps}.json"
     write_json(out, results)

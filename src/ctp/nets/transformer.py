@@ -1,9 +1,11 @@
 """A DiT-style Transformer over the H state tokens of a plan.
 
-`PlanTransformer` maps (x, c_noise, c_noise_s) -> F_x with x of shape (B, H, obs_dim). It knows
-nothing about noise schedules: the wrappers in `ctp.diffusion` and `ctp.consistency` compute the
-scalings and feed it c_in * x and c_noise. The optional second embedding (for the CTM target time
-s) is added to the t-embedding, as in the CTM reference network.
+`PlanTransformer` maps (x, c_noise, c_noise_s, cond) -> F_x with x of shape (B, H, obs_dim). It
+knows nothing about noise schedules: the wrappers in `ctp.diffusion` and `ctp.consistency` compute
+the scalings and feed it c_in * x and c_noise. The optional second embedding (for the CTM target
+time s) is added to the t-embedding, as in the CTM reference network. The conditioning state s_k
+(data scale) is embedded too and added to the same modulation vector, so every token sees it at
+every noise level (inpainting alone hides it at high noise: docs/choices.md).
 """
 
 from __future__ import annotations
@@ -77,6 +79,7 @@ class PlanTransformer(nn.Module):
         if self.s_embed is not None:
             nn.init.zeros_(self.s_embed.mlp[2].weight)
             nn.init.zeros_(self.s_embed.mlp[2].bias)
+        self.cond_embed = nn.Sequential(nn.Linear(obs_dim, d), nn.SiLU(), nn.Linear(d, d))
         self.blocks = nn.ModuleList(
             _Block(d, config.heads, config.mlp_ratio) for _ in range(config.depth)
         )
@@ -88,13 +91,22 @@ class PlanTransformer(nn.Module):
         nn.init.zeros_(self.output.weight)
         nn.init.zeros_(self.output.bias)
 
-    def forward(self, x: Tensor, c_noise: Tensor, c_noise_s: Tensor | None = None) -> Tensor:
+    def forward(
+        self,
+        x: Tensor,
+        c_noise: Tensor,
+        c_noise_s: Tensor | None = None,
+        cond: Tensor | None = None,
+    ) -> Tensor:
+        """x (B, H, obs_dim), c_noise (B,), c_noise_s (B,) or None, cond (B, obs_dim) or None."""
         B, H, D = x.shape
         emb = self.t_embed(c_noise)  # (B, d)
         if self.s_embed is not None:
             if c_noise_s is None:
                 raise ValueError("this network was built with an s-embedding: pass c_noise_s")
             emb = emb + self.s_embed(c_noise_s)
+        if cond is not None:
+            emb = emb + self.cond_embed(cond)
         h = self.input(x) + self.position[:, :H]  # (B, H, d)
         for block in self.blocks:
             h = block(h, emb)

@@ -5,10 +5,16 @@ sigma_max noise with the first state fixed to the observation, denoise them with
 (`steps` jumps) or with the teacher's Heun solver (the diffusion baseline), score every candidate
 with the critic, keep the best per environment, and act with the inverse dynamics on
 (s, plan[1]).
+
+GPU switches beside the plain (reference) path: `amp` (bf16 autocast, CUDA only), `compile`
+(torch.compile of the denoiser, any device) and `cuda_graphs` (the CTM decision captured once
+for a fixed (E, N) and replayed, CUDA only; docs/scale-out.md). The noise x_T is always drawn on
+the CPU generator, so every switch starts from the same candidates' noise as the plain path.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +22,7 @@ from typing import Literal
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from ctp.conditioning import Condition
 from ctp.consistency.sampler import Schedule, ctm_sample, ctm_times
@@ -43,6 +49,44 @@ class PlanResult:
     seconds: float
 
 
+Decision = tuple[Tensor, Tensor, Tensor, Tensor, Tensor]
+"""candidates (E, N, H, D), values (E, N), best (E,), chosen (E, H, D), a (E, A) normalised."""
+
+
+class _CapturedDecision:
+    """One decision function captured as a CUDA graph for fixed input shapes.
+
+    Inputs are copied into static buffers, the graph is replayed, and the static outputs are
+    cloned (the next replay overwrites them). Everything between input and output must stay on
+    the GPU without a host sync: the CTM sampler, critic, argmax and inverse dynamics do.
+    """
+
+    def __init__(self, decide, s: Tensor, last: Tensor | None, x_T: Tensor, warmup: int = 3):
+        self.s, self.x_T = s.clone(), x_T.clone()
+        self.last = None if last is None else last.clone()
+        side = torch.cuda.Stream()
+        side.wait_stream(torch.cuda.current_stream())
+        with torch.cuda.stream(side):  # warm-up off the capture stream (cuBLAS, compile)
+            for _ in range(warmup):
+                decide(self.s, self.last, self.x_T)
+        torch.cuda.current_stream().wait_stream(side)
+        self.graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(self.graph):
+            self.outputs = decide(self.s, self.last, self.x_T)
+
+    def matches(self, s: Tensor, last: Tensor | None, x_T: Tensor) -> bool:
+        same_last = (last is None) == (self.last is None)
+        return same_last and s.shape == self.s.shape and x_T.shape == self.x_T.shape
+
+    def __call__(self, s: Tensor, last: Tensor | None, x_T: Tensor) -> Decision:
+        self.s.copy_(s)
+        self.x_T.copy_(x_T)
+        if last is not None:
+            self.last.copy_(last)
+        self.graph.replay()
+        return tuple(o.clone() for o in self.outputs)
+
+
 class Planner:
     """Turns observations into actions with a trained run (see module docstring)."""
 
@@ -58,7 +102,15 @@ class Planner:
         seed: int = 0,
         action_low: np.ndarray | None = None,
         action_high: np.ndarray | None = None,
+        amp: bool = True,
+        compile: bool = False,
+        cuda_graphs: bool = False,
     ):
+        """amp: bf16 autocast of the decision on CUDA (ignored on CPU). compile: torch.compile
+        the denoiser (student or teacher) on any device. cuda_graphs: on CUDA with the CTM
+        sampler, capture the decision for the first (E, N, goals or not) seen and replay it;
+        other shapes run eagerly. Ignored on CPU and for the diffusion sampler, whose Heun
+        loop reads a tensor on the host."""
         cfg = models.config
         self.models, self.cfg = models, cfg
         self.sampler = sampler
@@ -88,6 +140,13 @@ class Planner:
                 module.to(self.device)
         self.generator = torch.Generator().manual_seed(seed)
         self.action_low, self.action_high = action_low, action_high
+        on_cuda = self.device.type == "cuda"
+        self.amp = amp and on_cuda
+        self.cuda_graphs = cuda_graphs and on_cuda and sampler == "ctm"
+        self.compiled = compile
+        denoiser: nn.Module = models.student if sampler == "ctm" else models.teacher
+        self._denoiser = torch.compile(denoiser) if compile else denoiser
+        self._captured: _CapturedDecision | None = None
         edm = cfg.edm
         self.times = ctm_times(
             self.steps,
@@ -111,6 +170,50 @@ class Planner:
     def reseed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
 
+    def _autocast(self):
+        if self.amp:
+            # No weight-cast cache: a captured graph must not depend on state kept between calls.
+            return torch.autocast("cuda", dtype=torch.bfloat16, cache_enabled=False)
+        return contextlib.nullcontext()
+
+    def _decide(self, s: Tensor, last: Tensor | None, x_T: Tensor) -> Decision:
+        """Sample -> critic -> argmax -> inverse dynamics: s (E, D), last (E, D) or None,
+        x_T (E * N, H, D) -> Decision. Tensor ops only, on the planner's device."""
+        m, cfg = self.models, self.cfg
+        E, N, H, D = s.shape[0], self.candidates, cfg.data.horizon, m.obs_dim
+        cond = Condition(s, last).repeat(N)  # (E * N, D)
+        clip = cfg.edm.clip_denoised
+        with self._autocast():
+            if self.sampler == "ctm":
+                x = ctm_sample(self._denoiser, x_T, self.times, cond, clip=clip)
+            else:
+                x = heun_sample(
+                    self._denoiser,
+                    x_T,
+                    self.steps,
+                    sigma_min=cfg.edm.sigma_min,
+                    sigma_max=cfg.edm.sigma_max,
+                    rho=cfg.edm.rho,
+                    cond=cond,
+                    clip=clip,
+                )
+            values = m.critic(x).float().view(E, N)  # (E, N)
+            best = values.argmax(dim=1)  # (E,)
+            candidates = x.float().view(E, N, H, D)
+            chosen = candidates[torch.arange(E, device=x.device), best]  # (E, H, D)
+            a = m.inverse_dynamics(chosen[:, 0], chosen[:, 1]).float()  # (E, A), normalised
+        return candidates, values, best, chosen, a
+
+    def _run(self, s: Tensor, last: Tensor | None, x_T: Tensor) -> Decision:
+        """`_decide`, through the captured CUDA graph when that is on and the shapes match."""
+        if not self.cuda_graphs:
+            return self._decide(s, last, x_T)
+        if self._captured is None:
+            self._captured = _CapturedDecision(self._decide, s, last, x_T)
+        if self._captured.matches(s, last, x_T):
+            return self._captured(s, last, x_T)
+        return self._decide(s, last, x_T)
+
     @torch.no_grad()
     def plan(self, observations: np.ndarray, goals: np.ndarray | None = None) -> PlanResult:
         """Plan for observations (E, obs_dim); optional goal states (E, obs_dim) inpainted at H - 1."""
@@ -126,28 +229,8 @@ class Planner:
             last = torch.as_tensor(
                 m.normalizers.states.normalize(np.asarray(goals, np.float32)), device=self.device
             )
-        cond = Condition(s, last).repeat(N)  # (E * N, D)
         x_T = cfg.edm.sigma_max * torch.randn((E * N, H, D), generator=self.generator)
-        x_T = x_T.to(self.device)
-        clip = cfg.edm.clip_denoised
-        if self.sampler == "ctm":
-            x = ctm_sample(m.student, x_T, self.times, cond, clip=clip)
-        else:
-            x = heun_sample(
-                m.teacher,
-                x_T,
-                self.steps,
-                sigma_min=cfg.edm.sigma_min,
-                sigma_max=cfg.edm.sigma_max,
-                rho=cfg.edm.rho,
-                cond=cond,
-                clip=clip,
-            )
-        values = m.critic(x).view(E, N)  # (E, N)
-        best = values.argmax(dim=1)  # (E,)
-        candidates = x.view(E, N, H, D)
-        chosen = candidates[torch.arange(E, device=self.device), best]  # (E, H, D)
-        a = m.inverse_dynamics(chosen[:, 0], chosen[:, 1])  # (E, A), normalised
+        candidates, values, best, chosen, a = self._run(s, last, x_T.to(self.device))
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         actions = m.normalizers.actions.unnormalize(a.float().cpu().numpy())

@@ -1,13 +1,34 @@
-"""The generic stage loop: steps, progress bar, metrics, periodic atomic checkpoints, resume, NaN stop."""
+"""The generic stage loop: steps, progress bar, metrics, periodic atomic checkpoints, resume, NaN stop.
+
+Under torchrun every rank runs this loop in lock-step: metrics are averaged over ranks (so every
+rank sees the same NaN and the same time-out and takes the same branch), and only rank 0 writes
+metrics.jsonl, checkpoints and weights while the others wait at a barrier.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import time
 from pathlib import Path
 
+import torch
+
+from ctp import distributed
 from ctp.errors import CTPError
 from ctp.training.checkpoint import load_state, save_state, save_weights
+
+
+def _over_ranks(
+    metrics: dict[str, float], out_of_time: bool, device: torch.device
+) -> tuple[dict[str, float], bool]:
+    """Metrics averaged over ranks, and whether any rank ran out of time (one all-reduce)."""
+    if distributed.world_size() == 1:
+        return metrics, out_of_time
+    values = torch.tensor([*metrics.values(), float(out_of_time)], dtype=torch.float64)
+    values = distributed.all_reduce_mean(values.to(device)).tolist()
+    return dict(zip(metrics, values[:-1], strict=True)), values[-1] > 0
 
 
 def run_stage(
@@ -19,15 +40,18 @@ def run_stage(
     log_every: int,
     progress: bool = True,
     stop_after: int | None = None,
+    time_limit_s: float | None = None,
 ) -> None:
     """Train `stage` to `total_steps`, resuming from run_dir/state/<name>.pt when present.
 
-    `stop_after` ends the call early after that many steps (for tests and time-boxed runs); the
-    state is checkpointed so the next call resumes. The final weights are written only when the
-    stage reaches `total_steps`.
+    `stop_after` ends the call early after that many steps and `time_limit_s` after the step
+    that crosses that many wall-clock seconds (for tests and time-boxed runs); the state is
+    checkpointed so the next call resumes. The final weights are written only when the stage
+    reaches `total_steps`.
     """
     from tqdm import tqdm
 
+    main = distributed.is_main()
     state_path = run_dir / "state" / f"{stage.name}.pt"
     start = 0
     if state_path.is_file():
@@ -35,31 +59,48 @@ def run_stage(
         stage.load_state_dict(state["stage"])
         start = int(state["step"])
     end = total_steps if stop_after is None else min(total_steps, start + stop_after)
+    deadline = None if time_limit_s is None else time.monotonic() + time_limit_s
 
     def checkpoint(step: int) -> None:
-        save_state(state_path, {"step": step, "stage": stage.state_dict()})
+        state = {"step": step, "stage": stage.state_dict()}  # every rank: gathers RNG states
+        if main:
+            save_state(state_path, state)
+        distributed.barrier()
 
     bar = tqdm(
-        total=total_steps, initial=start, desc=stage.name, disable=not progress, dynamic_ncols=True
+        total=total_steps,
+        initial=start,
+        desc=stage.name,
+        disable=not (progress and main),
+        dynamic_ncols=True,
     )
-    with open(run_dir / "metrics.jsonl", "a") as log, bar:
+    done = start
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(bar)
+        log = stack.enter_context(open(run_dir / "metrics.jsonl", "a")) if main else None
         for step in range(start, end):
             metrics = stage.step(step)
+            out_of_time = deadline is not None and time.monotonic() >= deadline
+            metrics, out_of_time = _over_ranks(metrics, out_of_time, stage.device)
             bad = [k for k, v in metrics.items() if not math.isfinite(v)]
             if bad:
                 raise CTPError(
                     f"{stage.name} training stopped: {bad[0]} became {metrics[bad[0]]} at step "
                     f"{step}; the last good checkpoint is kept in {state_path}"
                 )
-            if (step + 1) % log_every == 0 or step + 1 == end:
-                log.write(json.dumps({"stage": stage.name, "step": step + 1, **metrics}) + "\n")
+            done = step + 1
+            if log is not None and (done % log_every == 0 or done == end or out_of_time):
+                log.write(json.dumps({"stage": stage.name, "step": done, **metrics}) + "\n")
                 log.flush()
                 bar.set_postfix(loss=f"{metrics.get('loss', next(iter(metrics.values()))):.4g}")
             bar.update(1)
-            if (step + 1) % checkpoint_every == 0 and step + 1 < end:
-                checkpoint(step + 1)
-    if end < total_steps:
-        checkpoint(end)
+            if out_of_time:
+                break
+            if done % checkpoint_every == 0 and done < end:
+                checkpoint(done)
+    if done < total_steps:
+        checkpoint(done)
         return
-    save_weights(run_dir / f"{stage.name}.safetensors", stage.final_module())
-    checkpoint(end)
+    if main:
+        save_weights(run_dir / f"{stage.name}.safetensors", stage.final_module())
+    checkpoint(done)

@@ -1,4 +1,9 @@
-"""`train()`: the paper's order of stages (teacher, student, inverse dynamics, critic) over a run folder."""
+"""`train()`: the paper's order of stages (teacher, student, inverse dynamics, critic) over a run folder.
+
+Launched by `torchrun --nproc_per_node=K`, every rank runs `train()` on the same arguments: it
+joins the process group (ctp.distributed), reads the same data, draws its own windows and noise,
+and only rank 0 writes to the run folder (docs/scale-out.md).
+"""
 
 from __future__ import annotations
 
@@ -7,10 +12,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from ctp import distributed
 from ctp.config import RunConfig
 from ctp.data.episodes import join_timeout_episodes
-from ctp.data.loading import check_obs_dim, load_dataset
+from ctp.data.loading import check_act_dim, check_obs_dim, load_dataset
 from ctp.data.normalize import GaussianNormalizer, MinMaxNormalizer
 from ctp.data.windows import JumpWindows
 from ctp.envs.registry import get_task
@@ -34,24 +41,72 @@ def fit_normalizers(cfg: RunConfig, windows: JumpWindows) -> Normalizers:
     )
 
 
-def _prepare_run_dir(cfg: RunConfig, run_dir: Path, dataset_path: Path, obs_dim: int, act_dim: int):
-    config_path = run_dir / "config.json"
+def _prepare_run_dir(
+    cfg: RunConfig,
+    run_dir: Path,
+    dataset_path: Path,
+    windows: JumpWindows,
+    obs_dim: int,
+    act_dim: int,
+    dataset_note: str | None,
+) -> Normalizers:
+    """Check or write config.json, and read or fit (and write) normalizers.json.
+
+    Every rank looks before rank 0 writes, so all ranks agree on what was there.
+    """
+    config_path, norm_path = run_dir / "config.json", run_dir / "normalizers.json"
     meta = {
         "config": json.loads(cfg.to_json()),
         "obs_dim": obs_dim,
         "act_dim": act_dim,
         "dataset": str(dataset_path),
+        "dataset_note": dataset_note,
     }
-    if config_path.is_file():
+    has_config = config_path.is_file()
+    if has_config:
         old = json.loads(config_path.read_text())
         if old.get("config") != meta["config"]:
             raise CTPError(
                 f"{run_dir} already holds a run with a different configuration; "
                 "pass a new --out folder (or the same options to resume)"
             )
-        return
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_json(config_path, meta | {"created": provenance()})
+    fitted = not norm_path.is_file()
+    if fitted:
+        normalizers = fit_normalizers(cfg, windows)  # the same statistics on every rank
+    else:
+        normalizers = Normalizers.from_state_dict(json.loads(norm_path.read_text()))
+    distributed.barrier()
+    if distributed.is_main():
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if not has_config:
+            write_json(config_path, meta | {"created": provenance()})
+        if fitted:
+            write_json(norm_path, normalizers.state_dict())
+    distributed.barrier()
+    return normalizers
+
+
+def _build_stage(
+    name: str,
+    cfg: RunConfig,
+    sampler: WindowSampler,
+    device: torch.device,
+    run_dir: Path,
+    obs_dim: int,
+    act_dim: int,
+):
+    if name == "teacher":
+        return TeacherStage(cfg, sampler, device, obs_dim)
+    if name == "student":
+        teacher_path = run_dir / "teacher.safetensors"
+        if not teacher_path.is_file():
+            raise CTPError(f"{run_dir} has no trained teacher: train the teacher stage first")
+        teacher = build_teacher(cfg, obs_dim)
+        load_weights(teacher_path, teacher)
+        return StudentStage(cfg, sampler, device, obs_dim, teacher)
+    if name == "inverse_dynamics":
+        return InverseDynamicsStage(cfg, sampler, device, obs_dim, act_dim)
+    return CriticStage(cfg, sampler, device, obs_dim)
 
 
 def train(
@@ -62,10 +117,15 @@ def train(
     stages: Sequence[str] = STAGES,
     progress: bool = True,
     stop_after: int | None = None,
+    time_limit_s: float | None = None,
 ) -> Path:
     """Train the requested stages into `run_dir`; re-running the same call resumes.
 
     Returns the run folder. Stages already finished (their .safetensors present) are skipped.
+    `stop_after` (steps) and `time_limit_s` (wall-clock seconds) end each stage's call early
+    with a checkpoint; the call then returns without training later stages. Under torchrun
+    (WORLD_SIZE > 1) the ranks train one model data-parallel; each stage's batch_size is the
+    global batch and must be divisible by the number of processes.
     """
     unknown = [s for s in stages if s not in STAGES]
     if unknown:
@@ -73,53 +133,43 @@ def train(
     run_dir, dataset_path = Path(run_dir), Path(dataset_path)
     task = get_task(cfg.env_id)
     dataset = load_dataset(dataset_path, max_episode_steps=task.max_episode_steps)
+    if task.adapt_dataset is not None:
+        dataset = task.adapt_dataset(dataset)
     check_obs_dim(dataset, task.obs_dim, task.name)
+    check_act_dim(dataset, task.act_dim, task.name)
     if cfg.data.join_timeouts:
         dataset = join_timeout_episodes(dataset)
     windows = JumpWindows(dataset, cfg.data.horizon, cfg.data.stride, cfg.data.gamma)
     obs_dim, act_dim = dataset.obs_dim, dataset.act_dim
-    _prepare_run_dir(cfg, run_dir, dataset_path, obs_dim, act_dim)
 
-    norm_path = run_dir / "normalizers.json"
-    if norm_path.is_file():
-        normalizers = Normalizers.from_state_dict(json.loads(norm_path.read_text()))
-    else:
-        normalizers = fit_normalizers(cfg, windows)
-        write_json(norm_path, normalizers.state_dict())
-
-    import torch
-
-    torch.manual_seed(cfg.train.seed)
-    device = resolve_device(cfg.train.device)
-    sampler = WindowSampler(windows, normalizers, device, cfg.train.seed)
-    for index, name in enumerate(STAGES):
-        if name not in stages or (run_dir / f"{name}.safetensors").is_file():
-            continue
-        torch.manual_seed(cfg.train.seed + 100 * index)
-        sampler.rng = np.random.default_rng([cfg.train.seed, index])
-        if name == "teacher":
-            stage = TeacherStage(cfg, sampler, device, obs_dim)
-        elif name == "student":
-            teacher_path = run_dir / "teacher.safetensors"
-            if not teacher_path.is_file():
-                raise CTPError(f"{run_dir} has no trained teacher: train the teacher stage first")
-            teacher = build_teacher(cfg, obs_dim)
-            load_weights(teacher_path, teacher)
-            stage = StudentStage(cfg, sampler, device, obs_dim, teacher)
-        elif name == "inverse_dynamics":
-            stage = InverseDynamicsStage(cfg, sampler, device, obs_dim, act_dim)
-        else:
-            stage = CriticStage(cfg, sampler, device, obs_dim)
-        budget = stage.stage_cfg.steps
-        run_stage(
-            stage,
-            run_dir,
-            total_steps=budget,
-            checkpoint_every=cfg.train.checkpoint_every,
-            log_every=cfg.train.log_every,
-            progress=progress,
-            stop_after=stop_after,
+    device, created = distributed.setup(resolve_device(cfg.train.device))
+    try:
+        normalizers = _prepare_run_dir(
+            cfg, run_dir, dataset_path, windows, obs_dim, act_dim, dataset.metadata.get("note")
         )
-        if not (run_dir / f"{name}.safetensors").is_file():
-            break
+        torch.manual_seed(cfg.train.seed)
+        rank = distributed.rank()
+        sampler = WindowSampler(windows, normalizers, device, cfg.train.seed)
+        for index, name in enumerate(STAGES):
+            if name not in stages or (run_dir / f"{name}.safetensors").is_file():
+                continue
+            # The same initial weights on every rank; its own stream of windows per rank.
+            torch.manual_seed(cfg.train.seed + 100 * index)
+            sampler.rng = np.random.default_rng([cfg.train.seed, index] + ([rank] if rank else []))
+            stage = _build_stage(name, cfg, sampler, device, run_dir, obs_dim, act_dim)
+            run_stage(
+                stage,
+                run_dir,
+                total_steps=stage.stage_cfg.steps,
+                checkpoint_every=cfg.train.checkpoint_every,
+                log_every=cfg.train.log_every,
+                progress=progress,
+                stop_after=stop_after,
+                time_limit_s=time_limit_s,
+            )
+            if not (run_dir / f"{name}.safetensors").is_file():
+                break
+    finally:
+        if created:
+            distributed.shutdown()
     return run_dir

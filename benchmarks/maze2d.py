@@ -1,0 +1,275 @@
+"""The Maze2D benchmark: the paper's Maze2D table and speed/quality figure, side by side with the
+diffusion baseline on the same checkpoints.
+
+For each maze: regenerate the dataset at the paper's size, train the four models (resumable),
+evaluate CTP with 1 and 2 steps and the diffusion baseline with K = 1, 2, 5, 10, 20, 40 Heun
+steps, time one decision of each (1 environment x 50 candidates), and write
+benchmarks/results/maze2d.json, maze2d.md and the two figures. Every step skips what is already
+done, so the command can be re-run (also across sessions) until everything is there.
+
+    python benchmarks/maze2d.py --mazes umaze --preset cpu
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parent
+RESULTS = ROOT / "results"
+CHECKPOINTS = ROOT / "checkpoints"
+MAZES = {"umaze": "maze2d-umaze-v1", "medium": "maze2d-medium-v1", "large": "maze2d-large-v1"}
+PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
+    "maze2d-umaze-v1": {"CTP": (154.1, 2.3), "Diffuser": (113.9, 3.1), "RACTD": (125.7, 0.6)},
+    "maze2d-medium-v1": {"CTP": (167.1, 2.4), "Diffuser": (121.5, 2.7), "RACTD": (130.8, 1.8)},
+    "maze2d-large-v1": {"CTP": (216.7, 3.4), "Diffuser": (123.0, 6.4), "RACTD": (143.8, 0.0)},
+}
+CTM_STEPS = (1, 2)
+DIFFUSION_STEPS = (1, 2, 5, 10, 20, 40)
+
+
+def _settings(sampler: str, steps: int, args) -> int:
+    """Episodes for one evaluation: the expensive diffusion settings get fewer."""
+    if sampler == "diffusion" and steps >= args.expensive_from:
+        return args.expensive_episodes
+    return args.episodes
+
+
+def run_maze(env_id: str, args, all_results: dict, races: dict) -> None:
+    from ctp.config import preset
+    from ctp.datagen.maze2d import generate_maze2d
+    from ctp.eval.workflow import evaluate_run
+    from ctp.training.train import train
+
+    dataset = args.data_dir / f"{env_id}.hdf5"
+    if not dataset.is_file():
+        generate_maze2d(env_id, dataset, seed=0, progress=True)
+    run_dir = CHECKPOINTS / env_id
+    train(preset(args.preset, env_id), dataset, run_dir, progress=True)
+    races[env_id] = latency_race(env_id, args)
+
+    out_dir = RESULTS / "maze2d"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = all_results[env_id] = []
+    write_report(all_results, races, args)
+    plan = [("ctm", s) for s in CTM_STEPS] + [("diffusion", k) for k in DIFFUSION_STEPS]
+    for sampler, steps in plan:
+        if sampler == "diffusion" and steps in args.skip_diffusion:
+            continue
+        out = out_dir / f"{env_id}-{sampler}-{steps}.json"
+        if out.is_file():
+            results.append(json.loads(out.read_text()))
+            continue
+        r, _, png = evaluate_run(
+            run_dir,
+            episodes=_settings(sampler, steps, args),
+            sampler=sampler,
+            steps=steps,
+            num_envs=args.envs,
+            seed=0,
+            device=args.device,
+            out=out,
+            plot=True,
+        )
+        if png is not None and sampler == "ctm" and steps == 1:
+            shutil.copy(png, RESULTS / f"{env_id}-ctp-1.png")
+        results.append(r)
+        write_report(all_results, races, args)
+        print(f"{env_id} {sampler}-{steps}: {r['normalized_score']}", flush=True)
+
+
+def latency_race(env_id: str, args) -> dict:
+    """One decision, 1 environment x 50 candidates: CTP (1, 2 steps) vs diffusion (every K)."""
+    from ctp.eval.latency import component_costs, measure_latency
+    from ctp.models import load_run
+    from ctp.planning.planner import Planner
+    from ctp.provenance import provenance
+
+    models = load_run(CHECKPOINTS / env_id, device=args.device)
+    env = _make(env_id)
+    obs = env.reset(seed=0)[0][None].astype(np.float32)
+    rows = {}
+    for sampler, steps in [("ctm", s) for s in CTM_STEPS] + [
+        ("diffusion", k) for k in DIFFUSION_STEPS
+    ]:
+        planner = Planner(models, sampler=sampler, steps=steps, candidates=50, device=args.device)
+        rows[f"{sampler}-{steps}"] = measure_latency(planner, obs, warmup=3, repeats=10)
+    ctp = Planner(models, sampler="ctm", steps=1, candidates=50, device=args.device)
+    costs = component_costs(ctp, 1)
+    c = costs["c"]
+    return {
+        "env": env_id,
+        "latency_ms": rows,
+        "c": c,
+        "ratio_20_over_1": rows["diffusion-20"]["median_ms"] / rows["ctm-1"]["median_ms"],
+        "ratio_ceiling": (39 + c) / (1 + c),
+        **provenance(args.device),
+    }
+
+
+def _make(env_id: str):
+    from ctp.envs.registry import make_env
+
+    return make_env(env_id)
+
+
+def _fmt(score: dict) -> str:
+    return f"{score['mean']:.1f} ± {score['stderr']:.1f}"
+
+
+def _cell(by: dict, key: tuple) -> str:
+    if key not in by:
+        return "not run"
+    return _fmt(by[key]["normalized_score"]) + f" (n={by[key]['episodes']})"
+
+
+def write_report(all_results: dict, races: dict, args) -> None:
+    (RESULTS / "maze2d.json").write_text(
+        json.dumps({"evaluations": all_results, "latency": races}, indent=2)
+    )
+    lines = [
+        "# Maze2D benchmark",
+        "",
+        "Measured by `python benchmarks/maze2d.py` (see the provenance of every row in",
+        "`maze2d.json`: command, git commit, machine, date). The paper's numbers are references,",
+        "copied from its Maze2D table, in their own columns; they are not outputs of this code.",
+        "",
+        "| maze | CTP 1 step (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for env_id, results in all_results.items():
+        by = {(r["sampler"], r["steps"]): r for r in results}
+        p = PAPER[env_id]
+        lines.append(
+            f"| {env_id} | {_cell(by, ('ctm', 1))} | {_cell(by, ('ctm', 2))} | {_cell(by, ('diffusion', 20))} | "
+            f"{p['CTP'][0]} ± {p['CTP'][1]} | {p['Diffuser'][0]} ± {p['Diffuser'][1]} | "
+            f"{p['RACTD'][0]} ± {p['RACTD'][1]} |"
+        )
+    lines += ["", "## Every evaluation", ""]
+    lines += [
+        "| maze | sampler | steps | NFE | episodes | normalized score | success | decision ms (E envs) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for env_id, results in all_results.items():
+        for r in results:
+            lines.append(
+                f"| {env_id} | {r['sampler']} | {r['steps']} | {r['nfe_per_decision']} | "
+                f"{r['episodes']} | {_fmt(r['normalized_score'])} | {r['success_rate']:.2f} | "
+                f"{r['latency_ms']['median']:.1f} ({r['num_envs']}) |"
+            )
+    lines += ["", "## Latency, 1 environment x 50 candidates", ""]
+    for env_id, race in races.items():
+        lat = race["latency_ms"]
+        lines.append(
+            f"- {env_id}: CTP-1 {lat['ctm-1']['median_ms']:.1f} ms, diffusion-20 "
+            f"{lat['diffusion-20']['median_ms']:.1f} ms, ratio {race['ratio_20_over_1']:.1f}x "
+            f"(ceiling (39 + c) / (1 + c) = {race['ratio_ceiling']:.1f}x with c = {race['c']:.3f}); "
+            f"{race['device']}, commit {race['git_commit']}, {race['date']}"
+        )
+    lines += ["", "## Targets", ""]
+    lines += _targets(all_results, races)
+    lines += ["", "![score](maze2d-score.png)", "", "![latency](maze2d-latency.png)", ""]
+    (RESULTS / "maze2d.md").write_text("\n".join(lines))
+    _plots(all_results, races)
+
+
+def _targets(all_results: dict, races: dict) -> list[str]:
+    out = []
+    for env_id, results in all_results.items():
+        by = {(r["sampler"], r["steps"]): r for r in results}
+        if ("ctm", 1) not in by:
+            continue
+        ours = by[("ctm", 1)]["normalized_score"]["mean"]
+        diffuser = PAPER[env_id]["Diffuser"][0]
+        out.append(
+            f"- {env_id}: CTP-1 {ours:.1f} vs paper Diffuser {diffuser}: "
+            f"{'met' if ours >= diffuser else f'missed by {diffuser - ours:.1f}'}"
+        )
+        if ("diffusion", 20) in by:
+            d20 = by[("diffusion", 20)]["normalized_score"]["mean"]
+            out.append(
+                f"- {env_id}: CTP-1 {ours:.1f} vs our diffusion-20 {d20:.1f}: "
+                f"{'met' if ours >= d20 else f'missed by {d20 - ours:.1f}'}"
+            )
+    for env_id, race in races.items():
+        ratio, ceiling = race["ratio_20_over_1"], race["ratio_ceiling"]
+        ctp_ms = race["latency_ms"]["ctm-1"]["median_ms"]
+        out.append(
+            f"- {env_id}: latency ratio {ratio:.1f}x (target >= 30x and >= 90 % of {ceiling:.1f}x: "
+            f"{'met' if ratio >= 30 and ratio >= 0.9 * ceiling else 'missed'}); CTP-1 {ctp_ms:.1f} ms "
+            f"(target <= 15 ms: {'met' if ctp_ms <= 15 else 'missed'})"
+        )
+    return out
+
+
+def _plots(all_results: dict, races: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for kind, ylabel, name in (
+        ("score", "normalized score", "maze2d-score.png"),
+        ("latency", "decision latency (ms, 1 env x 50 candidates)", "maze2d-latency.png"),
+    ):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for env_id, results in all_results.items():
+            for sampler, marker in (("ctm", "o"), ("diffusion", "s")):
+                rows = sorted(
+                    (r for r in results if r["sampler"] == sampler), key=lambda r: r["steps"]
+                )
+                if not rows:
+                    continue
+                xs = [r["steps"] for r in rows]
+                if kind == "score":
+                    ys = [r["normalized_score"]["mean"] for r in rows]
+                    err = [r["normalized_score"]["stderr"] for r in rows]
+                    ax.errorbar(xs, ys, yerr=err, marker=marker, label=f"{env_id} {sampler}")
+                elif env_id in races:
+                    lat = races[env_id]["latency_ms"]
+                    ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
+                    ax.plot(xs, ys, marker=marker, label=f"{env_id} {sampler}")
+        ax.set_xscale("log")
+        if kind == "latency":
+            ax.set_yscale("log")
+        ax.set_xlabel("denoising steps N (CTM jumps or Heun steps K)")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(RESULTS / name, dpi=120)
+        plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mazes", nargs="+", default=list(MAZES), choices=list(MAZES))
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--episodes", type=int, default=150)
+    parser.add_argument("--expensive-episodes", type=int, default=30)
+    parser.add_argument("--expensive-from", type=int, default=10, help="diffusion K from which")
+    parser.add_argument("--skip-diffusion", type=int, nargs="*", default=[])
+    parser.add_argument("--envs", type=int, default=50)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--data-dir", type=Path, default=Path("data"))
+    args = parser.parse_args()
+
+    # One thread: on the 2-core machines measured here two threads run 3.5x slower.
+    torch.set_num_threads(int(os.environ.get("CTP_THREADS", "1")))
+    all_results, races = {}, {}
+    existing = RESULTS / "maze2d.json"
+    if existing.is_file():
+        old = json.loads(existing.read_text())
+        all_results, races = old.get("evaluations", {}), old.get("latency", {})
+    for maze in args.mazes:
+        run_maze(MAZES[maze], args, all_results, races)
+    print((RESULTS / "maze2d.md").read_text())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""The GPU switches (amp, compile, CUDA graphs) are harmless on CPU: same outputs as the plain path.
+
+torch.compile runs with the "aot_eager" backend here: it traces the denoiser (and, for training,
+the backward) like inductor does, without inductor's C++ build, which takes half a minute on CPU.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+
+import numpy as np
+import pytest
+import torch
+
+from ctp.config import preset
+from ctp.data.normalize import MinMaxNormalizer
+from ctp.models import (
+    Normalizers,
+    RunModels,
+    build_critic,
+    build_inverse_dynamics,
+    build_student,
+    build_teacher,
+)
+from ctp.planning.planner import Planner
+from ctp.training.batches import Batch
+from ctp.training.stages import StudentStage, TeacherStage
+
+OBS = np.array([[1.0, 1.0, 0.0, 0.0], [3.0, 1.0, 0.1, -0.1], [3.0, 3.0, 0.0, 0.0]], np.float32)
+GOALS = np.array([[1.0, 1.0, 0.0, 0.0]] * 3, np.float32)
+
+
+@pytest.fixture
+def eager_compile(monkeypatch):
+    real = torch.compile
+    monkeypatch.setattr(torch, "compile", functools.partial(real, backend="aot_eager"))
+    yield
+    torch._dynamo.reset()
+
+
+@pytest.fixture(scope="module")
+def models() -> RunModels:
+    """Tiny maze2d models with every weight random (the zero-initialised output layers too)."""
+    cfg = preset("tiny", "maze2d-umaze-v1")
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, horizon=8))
+    torch.manual_seed(0)
+    teacher = build_teacher(cfg, 4)
+    parts = [teacher, build_student(cfg, 4, teacher), build_inverse_dynamics(cfg, 4, 2)]
+    parts.append(build_critic(cfg, 4))
+    with torch.no_grad():
+        for module in parts:
+            for p in module.parameters():
+                p.copy_(0.2 * torch.randn_like(p))
+    states = MinMaxNormalizer(np.array([0.3, 0.3, -5.0, -5.0]), np.array([3.3, 3.3, 5.0, 5.0]))
+    actions = MinMaxNormalizer(-np.ones(2), np.ones(2))
+    return RunModels(cfg, 4, 2, Normalizers(states, actions, 0.0, 1.0), *(m.eval() for m in parts))
+
+
+def _decisions(planner: Planner, goals: bool = False) -> list:
+    """Two decisions of 3 environments, then one of 2 (a new shape)."""
+    g = GOALS if goals else None
+    out = [planner.plan(OBS, g), planner.plan(OBS, g), planner.plan(OBS[:2], None)]
+    return [(r.candidates, r.values, r.best, r.plans, r.actions) for r in out]
+
+
+def _assert_same(a: list, b: list, atol: float = 0.0) -> None:
+    for ra, rb in zip(a, b, strict=True):
+        for x, y in zip(ra, rb, strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=atol, rtol=0)
+
+
+@pytest.mark.parametrize("sampler", ["ctm", "diffusion"])
+def test_amp_and_cuda_graphs_change_nothing_on_cpu(models, sampler):
+    plain = _decisions(Planner(models, sampler=sampler, steps=2, seed=5, amp=False))
+    switched = Planner(models, sampler=sampler, steps=2, seed=5, amp=True, cuda_graphs=True)
+    assert not switched.amp and not switched.cuda_graphs  # both apply to CUDA only
+    _assert_same(plain, _decisions(switched))
+    candidates = plain[0][0]
+    assert candidates.shape == (3, 4, 8, 4) and candidates.std() > 0.05
+
+
+@pytest.mark.parametrize("sampler", ["ctm", "diffusion"])
+def test_compiled_denoiser_plans_the_same(models, sampler, eager_compile):
+    plain = _decisions(Planner(models, sampler=sampler, steps=2, seed=5), goals=True)
+    compiled = Planner(models, sampler=sampler, steps=2, seed=5, compile=True)
+    assert compiled._denoiser is not (models.student if sampler == "ctm" else models.teacher)
+    _assert_same(plain, _decisions(compiled, goals=True), atol=1e-5)
+
+
+class _Sampler:
+    def __init__(self, horizon: int):
+        self.horizon, self.rng = horizon, np.random.default_rng(0)
+
+    def sample(self, n: int) -> Batch:
+        states = torch.from_numpy(self.rng.uniform(-1, 1, (n, self.horizon, 4))).float()
+        return Batch(states, torch.zeros(n, 2), states[:, 1], torch.zeros(n))
+
+
+def test_compiled_training_steps_match_eager(eager_compile):
+    cfg = preset("tiny", "maze2d-umaze-v1")
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, device="cpu"))
+    compiled_cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, compile=True))
+    cpu, H = torch.device("cpu"), cfg.data.horizon
+
+    def run(c) -> list[torch.Tensor]:
+        torch.manual_seed(0)
+        teacher = TeacherStage(c, _Sampler(H), cpu, 4)
+        for step in range(2):
+            teacher.step(step)
+        student = StudentStage(c, _Sampler(H), cpu, 4, copy.deepcopy(teacher.ema))
+        for step in range(6):  # GAN phase with adaptive weights from step 4
+            student.step(step)
+        return [p.detach().clone() for s in (teacher, student) for p in s.model.parameters()]
+
+    torch.manual_seed(0)
+    assert hasattr(TeacherStage(compiled_cfg, None, cpu, 4).train_model, "_orig_mod")
+    for a, b in zip(run(cfg), run(compiled_cfg), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)

@@ -190,13 +190,13 @@ def _cpu(base: RunConfig) -> RunConfig:
         base,
         model=replace(base.model, d_model=96),
         edm=replace(base.edm, high_noise_fraction=0.5),
-        ctm=replace(CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=1_000),
+        ctm=replace(CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=700),
         train=replace(
             base.train,
-            teacher=StageConfig(steps=15_000, lr=3e-4, batch_size=128),
-            student=StageConfig(steps=2_000, lr=1e-4, batch_size=64),
-            inverse_dynamics=StageConfig(steps=10_000, lr=1e-3, batch_size=256),
-            critic=StageConfig(steps=10_000, lr=1e-3, batch_size=256),
+            teacher=StageConfig(steps=10_000, lr=3e-4, batch_size=128),
+            student=StageConfig(steps=1_000, lr=1e-4, batch_size=64),
+            inverse_dynamics=StageConfig(steps=5_000, lr=1e-3, batch_size=256),
+            critic=StageConfig(steps=5_000, lr=1e-3, batch_size=256),
             checkpoint_every=500,
         ),
     )

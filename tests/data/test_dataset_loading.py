@@ -6,7 +6,7 @@ import pytest
 import ctp.data.loading as loading
 from ctp.data.d4rl import write_d4rl_file, write_dataset
 from ctp.data.info import dataset_info, format_info
-from ctp.data.loading import check_obs_dim, detect_format, load_dataset
+from ctp.data.loading import check_dims, detect_format, load_dataset
 from ctp.errors import CTPError
 
 
@@ -94,9 +94,9 @@ def test_nonfinite_allowed_for_info(tmp_path):
 def test_check_obs_dim_names_file_and_env(tmp_path):
     write_d4rl_file(tmp_path / "d.hdf5", _arrays())
     dataset = load_dataset(tmp_path / "d.hdf5")
-    check_obs_dim(dataset, 4, "maze2d-umaze-v1")
+    check_dims(dataset, "maze2d-umaze-v1", obs_dim=4)
     with pytest.raises(CTPError) as err:
-        check_obs_dim(dataset, 11, "hopper-medium-v2")
+        check_dims(dataset, "hopper-medium-v2", obs_dim=11)
     assert str(err.value) == (
         f"dataset {tmp_path / 'd.hdf5'} has observation dimension 4 "
         "but environment hopper-medium-v2 expects 11"

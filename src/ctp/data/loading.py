@@ -87,24 +87,20 @@ def nonfinite_counts(dataset: OfflineDataset) -> dict[str, int]:
     return counts
 
 
-def check_obs_dim(dataset: OfflineDataset, expected: int, env_id: str) -> None:
-    """Raise a CTPError when the dataset's state width is not the environment's."""
-    if dataset.obs_dim != expected:
-        source = dataset.metadata.get("source_path", "(in memory)")
-        raise CTPError(
-            f"dataset {source} has observation dimension {dataset.obs_dim} "
-            f"but environment {env_id} expects {expected}"
-        )
-
-
-def check_act_dim(dataset: OfflineDataset, expected: int, env_id: str) -> None:
-    """Raise a CTPError when the dataset's action width is not the environment's."""
-    if dataset.act_dim != expected:
-        source = dataset.metadata.get("source_path", "(in memory)")
-        raise CTPError(
-            f"dataset {source} has action dimension {dataset.act_dim} "
-            f"but environment {env_id} expects {expected}"
-        )
+def check_dims(
+    dataset: OfflineDataset, env_id: str, *, obs_dim: int, act_dim: int | None = None
+) -> None:
+    """Raise a CTPError when the dataset's state (or action) width is not the environment's."""
+    source = dataset.metadata.get("source_path", "(in memory)")
+    for what, found, expected in (
+        ("observation", dataset.obs_dim, obs_dim),
+        ("action", dataset.act_dim, act_dim),
+    ):
+        if expected is not None and found != expected:
+            raise CTPError(
+                f"dataset {source} has {what} dimension {found} "
+                f"but environment {env_id} expects {expected}"
+            )
 
 
 def _peek_d4rl(path: Path) -> tuple[bool, str | None]:

@@ -214,7 +214,7 @@ def adapt_antmaze_dataset(
     Minari's Dict observation, read as observations (T, 27) plus extras achieved_goal (T, 2) and
     desired_goal (T, 2), becomes `flatten_minari_observation(achieved_goal, observation)`
     (T, 29), still in gymnasium-robotics' frame, for the Minari tasks (`frame="minari"`). A file
-    without a Dict observation (D4RL's, ctp's) is returned unchanged for `check_obs_dim`.
+    without a Dict observation (D4RL's, ctp's) is returned unchanged for `check_dims`.
     `minari_id` is the task's Minari dataset id, named in the error for a D4RL-frame task.
 
     Raises:

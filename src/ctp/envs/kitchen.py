@@ -113,7 +113,7 @@ def adapt_kitchen_dataset(dataset: OfflineDataset, tasks: Sequence[str]) -> Offl
     The Minari reader concatenates the Dict observation's leaves in sorted key order
     (`achieved_goal/*`, `desired_goal/*`, `observation`: (T, 83) for four subtasks); this slices
     out `observation` (T, 59) and maps it with `d4rl_kitchen_observation(., tasks)` (T, 60). A
-    file without a Dict observation (D4RL's, ctp's) is returned unchanged for `check_obs_dim`.
+    file without a Dict observation (D4RL's, ctp's) is returned unchanged for `check_dims`.
 
     Raises:
         CTPError: a Dict layout without a 59-wide `observation`, or a file whose subtasks (its

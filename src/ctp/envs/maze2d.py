@@ -350,7 +350,7 @@ def adapt_pointmaze_dataset(dataset: OfflineDataset, maze: str) -> OfflineDatase
     achieved_goal (T, 2) and desired_goal (T, 2), all in gymnasium-robotics' frame, becomes
     observations (T, 4) = (q0, q1, v0, v1) and goals (T, 2) in D4RL's frame (`d4rl_from_gym`);
     actions (T, 2) become `d4rl_action_from_gym` of them. A file without a Dict observation
-    (D4RL's, ctp's, a Box-observation Minari file) is returned unchanged, for `check_obs_dim`
+    (D4RL's, ctp's, a Box-observation Minari file) is returned unchanged, for `check_dims`
     to judge.
 
     Raises:

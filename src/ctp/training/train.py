@@ -17,7 +17,7 @@ import torch
 from ctp import distributed
 from ctp.config import RunConfig
 from ctp.data.episodes import join_timeout_episodes
-from ctp.data.loading import check_act_dim, check_obs_dim, load_dataset
+from ctp.data.loading import check_dims, load_dataset
 from ctp.data.normalize import GaussianNormalizer, MinMaxNormalizer
 from ctp.data.windows import JumpWindows
 from ctp.envs.registry import get_task
@@ -135,8 +135,7 @@ def train(
     dataset = load_dataset(dataset_path, max_episode_steps=task.max_episode_steps)
     if task.adapt_dataset is not None:
         dataset = task.adapt_dataset(dataset)
-    check_obs_dim(dataset, task.obs_dim, task.name)
-    check_act_dim(dataset, task.act_dim, task.name)
+    check_dims(dataset, task.name, obs_dim=task.obs_dim, act_dim=task.act_dim)
     if cfg.data.join_timeouts:
         dataset = join_timeout_episodes(dataset)
     windows = JumpWindows(dataset, cfg.data.horizon, cfg.data.stride, cfg.data.gamma)

@@ -50,7 +50,8 @@ def _rate(fn, steps: int, warmup: int, device) -> float:
 
 
 def _pure_step(stage, batch) -> None:
-    """Loss forward, backward and optimizer step on a preloaded batch: no sampling, EMA or logging."""
+    """Loss forward, backward, gradient clipping and optimizer step on a preloaded batch: the
+    update the configuration asks for, without data sampling, EMA updates or metrics."""
     cond = Condition(batch.states[:, 0])
     if isinstance(stage, TeacherStage):
         loss = stage.loss(stage.model, batch.states, cond, generator=stage.generator).mean()
@@ -68,6 +69,9 @@ def _pure_step(stage, batch) -> None:
         loss = critic_loss(stage.model, batch.states, batch.returns).mean()
     stage.opt.zero_grad(set_to_none=True)
     loss.backward()
+    clip = stage.cfg.train.grad_clip
+    if clip > 0:
+        torch.nn.utils.clip_grad_norm_(stage.model.parameters(), clip)
     stage.opt.step()
 
 

@@ -44,5 +44,6 @@ class WindowSampler:
         starts = torch.from_numpy(self.rng.integers(0, self.windows.num_windows, batch_size))
         starts = starts.to(self.device)  # (B,)
         rows = torch.minimum(starts[:, None] + self.offsets, self.last[starts][:, None])  # (B, H)
-        states = self.obs[rows]  # (B, H, D)
+        B, H = rows.shape
+        states = self.obs.index_select(0, rows.reshape(-1)).view(B, H, -1)  # (B, H, D)
         return Batch(states, self.act[starts], states[:, 1], self.ret[starts])

@@ -259,6 +259,9 @@ def main() -> None:
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
     args = parser.parse_args()
 
+    from ctp.provenance import git_commit
+
+    git_commit()  # pin the commit this process's code comes from
     # One thread: on the 2-core machines measured here two threads run 3.5x slower.
     torch.set_num_threads(int(os.environ.get("CTP_THREADS", "1")))
     all_results, races = {}, {}

@@ -10,8 +10,23 @@ import sys
 from pathlib import Path
 
 
+_COMMIT: str | None = None
+
+
 def git_commit() -> str:
-    """The checkout's HEAD commit (with "-dirty" when files differ), or "unknown"."""
+    """The checkout's HEAD commit (with "-dirty" when tracked files differ), or "unknown".
+
+    Read once per process, at the first call, so that a long run reports the commit its code
+    was loaded from even when the checkout moves on meanwhile (the CLI and the benchmarks call
+    it at start).
+    """
+    global _COMMIT
+    if _COMMIT is None:
+        _COMMIT = _read_git_commit()
+    return _COMMIT
+
+
+def _read_git_commit() -> str:
     root = Path(__file__).resolve().parents[2]
     try:
         sha = subprocess.run(

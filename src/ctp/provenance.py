@@ -9,7 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-
 _COMMIT: str | None = None
 
 

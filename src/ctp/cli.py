@@ -199,7 +199,7 @@ def _train(cmd: Train) -> None:
     from ctp import distributed
 
     run = train(cfg, cmd.dataset, cmd.out, stages=cmd.stages, progress=cmd.progress)
-    if distributed.is_main():
+    if distributed.launch_rank() == 0:
         print(f"trained {', '.join(cmd.stages)} into {run}")
 
 
@@ -221,8 +221,11 @@ def _evaluate(cmd: Evaluate) -> None:
         plot=cmd.plot,
         progress=cmd.progress,
     )
+    from ctp import distributed
     from ctp.eval.report import format_results_table
 
+    if distributed.launch_rank() != 0:
+        return
     print(format_results_table([results]))
     print(f"results: {out}" + (f"\npicture: {png}" if png else ""))
 
@@ -297,6 +300,9 @@ def main(argv: list[str] | None = None) -> None:
     warnings.filterwarnings("ignore")
     try:
         _set_threads()
+        from ctp.provenance import git_commit
+
+        git_commit()  # pin the commit of the code this process runs
         cmd = _parse(argv)
         if cmd is None:
             raise CTPError(f"unknown command {argv[0]!r}; run `ctp --help`")

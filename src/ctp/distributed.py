@@ -39,6 +39,12 @@ def is_main() -> bool:
     return rank() == 0
 
 
+def launch_rank() -> int:
+    """The RANK torchrun gave this process (0 without it); valid before `setup` and after
+    `shutdown`, when `rank()` answers 0 on every process."""
+    return int(os.environ.get("RANK", "0"))
+
+
 def _rank_device(device: torch.device) -> torch.device:
     """On CUDA, rank r of a node takes cuda:LOCAL_RANK and makes it current; CPU stays as given."""
     if device.type != "cuda":

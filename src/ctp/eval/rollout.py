@@ -1,10 +1,12 @@
 """Closed-loop evaluation of a planner: episodes in lock-step batches, scored as D4RL scores them.
 
 Episodes run `num_envs` at a time. Episode i is always reset with seed `seed + i`, and the
-planner is reseeded with `seed + b` at the start of the batch whose first episode is b, so a
-run is reproducible, and a deterministic planner gives the same per-episode results whatever
-`num_envs` is. (A sampling planner draws the noise of all E * N candidates from one generator,
-so its episodes depend on how they are batched.)
+planner is reseeded with `seed + b` at the start of the batch whose first episode is b. A
+planner whose `plan` takes `seeds` (ctp's Planner) also gets, at step t, the seed
+`noise_seed(seed, i, t)` for episode i's row, so each episode's candidate noise is a function of
+its own index and step only: per-episode results are the same whatever `num_envs` is, and
+whichever subset of episodes (`episode_ids`) a process runs. Shards evaluated in several
+processes are put back together in episode order with `merge_runs`.
 
 Every environment step costs one `planner.plan` call for all still-running environments of the
 batch. An episode ends on termination or truncation, or after the task's `max_episode_steps`.
@@ -14,8 +16,10 @@ by the raw sum of sparse rewards over the full episode (the episode does not sto
 
 from __future__ import annotations
 
+import inspect
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -27,6 +31,13 @@ from ctp.errors import CTPError
 from ctp.eval.metrics import KITCHEN_SUBTASKS, task_score
 
 SNAPSHOTS = 4  # decisions per recorded episode whose candidate plans are kept
+_SEED_MODULUS = 2**63
+
+
+def noise_seed(seed: int, episode: int, t: int) -> int:
+    """The planner's noise seed for step t of episode `episode`: (seed * 1_000_003 + episode) *
+    10_007 + t modulo 2**63, distinct for every (episode, t) with t < 10_007."""
+    return ((seed * 1_000_003 + episode) * 10_007 + t) % _SEED_MODULUS
 
 
 @dataclass
@@ -58,7 +69,7 @@ class Recording:
 
 @dataclass
 class EvalRun:
-    """Per-episode results of `evaluate`, in episode order.
+    """Per-episode results of `evaluate`, in the order of `episodes` (the episode indices).
 
     returns: summed rewards R; scores: task_score(R); normalized_scores: D4RL scores of those;
     successes: goal reached (info["success"] ever true) or, for kitchen, all four subtasks;
@@ -71,6 +82,7 @@ class EvalRun:
     num_envs: int
     seed: int
     goal_inpainting: bool
+    episodes: list[int] = field(default_factory=list)
     returns: list[float] = field(default_factory=list)
     scores: list[float] = field(default_factory=list)
     normalized_scores: list[float] = field(default_factory=list)
@@ -212,6 +224,7 @@ def evaluate(
     record: int = 1,
     goal_inpainting: bool = False,
     parallel: bool | None = None,
+    episode_ids: Sequence[int] | None = None,
 ) -> EvalRun:
     """Run `episodes` episodes of `env_id` with `planner`, `num_envs` in lock-step at a time.
 
@@ -219,7 +232,8 @@ def evaluate(
     `sampler`, `steps` attributes). record: keep the trajectory and SNAPSHOTS decisions of the
     first `record` episodes. goal_inpainting: pass goals (E, 4) = (goal_row, goal_col, 0, 0)
     to the planner (Maze2D only). parallel: one process per environment (gymnasium
-    AsyncVectorEnv); None uses it for kitchen only.
+    AsyncVectorEnv); None uses it for kitchen only. episode_ids: run only these episodes of
+    range(episodes), in this order (episode i is still reset with seed + i); None runs them all.
     """
     task = get_task(env_id)
     if episodes < 1:
@@ -230,27 +244,46 @@ def evaluate(
         raise CTPError(f"record must be 0 or more, got {record}")
     if goal_inpainting and task.domain != "maze2d":
         raise CTPError(f"goal inpainting is defined for maze2d tasks only, not {env_id!r}")
-    E = min(num_envs, episodes)
+    ids = list(range(episodes)) if episode_ids is None else [int(i) for i in episode_ids]
+    if not ids:
+        raise CTPError("episode_ids is empty: give at least one episode to run")
+    bad = [i for i in ids if not 0 <= i < episodes]
+    if bad:
+        raise CTPError(f"episode id {bad[0]} is outside range(episodes={episodes})")
+    if len(set(ids)) != len(ids):
+        raise CTPError("episode_ids holds an episode more than once")
+    E = min(num_envs, len(ids))
     use_vector = task.domain == "kitchen" if parallel is None else parallel
     pool: _Pool = _VectorPool(task, E) if use_vector else _ListPool(task, E)
-    run = EvalRun(task.name, task.score_mode, E, seed, goal_inpainting)
+    run = EvalRun(task.name, task.score_mode, E, seed, goal_inpainting, episodes=ids)
+    seeded = _takes_seeds(planner)
     finished: dict[int, tuple[float, bool, int]] = {}
     start_time = time.perf_counter()
     bar = tqdm(
-        total=episodes, desc=task.name, unit="episode", file=sys.stderr, disable=not progress
+        total=len(ids), desc=task.name, unit="episode", file=sys.stderr, disable=not progress
     )
     try:
-        for first in range(0, episodes, E):
-            ids = list(range(first, min(first + E, episodes)))
-            planner.reseed(seed + first)
+        for first in range(0, len(ids), E):
+            batch = ids[first : first + E]
+            planner.reseed(seed + batch[0])
             traces = _run_batch(
-                planner, pool, task, ids, seed, record, goal_inpainting, run, finished, bar
+                planner,
+                pool,
+                task,
+                batch,
+                seed,
+                record,
+                goal_inpainting,
+                run,
+                finished,
+                bar,
+                seeded,
             )
             run.recordings.extend(_recording(tr, task, planner, finished) for tr in traces)
     finally:
         bar.close()
         pool.close()
-    for i in range(episodes):
+    for i in ids:
         R, success, length = finished[i]
         score = task_score(R, task.score_mode)
         run.returns.append(R)
@@ -264,6 +297,56 @@ def evaluate(
     return run
 
 
+def _takes_seeds(planner: Any) -> bool:
+    """Whether `planner.plan` accepts the keyword `seeds` (ctp's Planner; stand-ins may not)."""
+    try:
+        return "seeds" in inspect.signature(planner.plan).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def merge_runs(parts: Sequence[EvalRun]) -> EvalRun:
+    """Shards of one evaluation (disjoint `episodes`, same task and seed) -> one EvalRun.
+
+    Per-episode lists and recordings are put in episode order; latencies and batch sizes are
+    concatenated shard by shard; wall_seconds is the slowest shard's; num_envs is the first's.
+    """
+    if not parts:
+        raise CTPError("merge_runs needs at least one shard")
+    first = parts[0]
+    for part in parts[1:]:
+        if (part.env_id, part.seed, part.goal_inpainting) != (
+            first.env_id,
+            first.seed,
+            first.goal_inpainting,
+        ):
+            raise CTPError("merge_runs got shards of different evaluations (task, seed or goals)")
+    rows = sorted(
+        ((i, part, k) for part in parts for k, i in enumerate(part.episodes)), key=lambda r: r[0]
+    )
+    order = [i for i, _, _ in rows]
+    if len(set(order)) != len(order):
+        raise CTPError("merge_runs got an episode in more than one shard")
+    merged = EvalRun(
+        first.env_id,
+        first.score_mode,
+        first.num_envs,
+        first.seed,
+        first.goal_inpainting,
+        episodes=order,
+        has_success=any(part.has_success for part in parts),
+        wall_seconds=max(part.wall_seconds for part in parts),
+    )
+    for name in ("returns", "scores", "normalized_scores", "successes", "lengths"):
+        setattr(merged, name, [getattr(part, name)[k] for _, part, k in rows])
+    for part in parts:
+        merged.latencies.extend(part.latencies)
+        merged.batch_sizes.extend(part.batch_sizes)
+    recordings = [rec for part in parts for rec in part.recordings]
+    merged.recordings = sorted(recordings, key=lambda rec: rec.episode)
+    return merged
+
+
 def _run_batch(
     planner: Any,
     pool: _Pool,
@@ -275,8 +358,12 @@ def _run_batch(
     run: EvalRun,
     finished: dict[int, tuple[float, bool, int]],
     bar: tqdm,
+    seeded: bool,
 ) -> list[_Trace]:
-    """Run the episodes `ids` (one per pool row) to their ends; fill `finished[i]`."""
+    """Run the episodes `ids` (one per pool row) to their ends; fill `finished[i]`.
+
+    seeded: pass the planner one noise seed per row, noise_seed(seed, episode, t).
+    """
     E, k = pool.size, len(ids)
     obs = pool.reset([seed + i for i in ids])  # (E, D)
     active = np.arange(E) < k
@@ -291,7 +378,12 @@ def _run_batch(
     t = 0
     while active.any():
         rows = np.flatnonzero(active)  # (E_active,)
-        result = planner.plan(obs[rows], None if goals is None else goals[rows])
+        row_goals = None if goals is None else goals[rows]
+        if seeded:
+            noise = [noise_seed(seed, ids[row], t) for row in rows]
+            result = planner.plan(obs[rows], row_goals, seeds=noise)
+        else:
+            result = planner.plan(obs[rows], row_goals)
         run.latencies.append(float(result.seconds))
         run.batch_sizes.append(len(rows))
         actions = np.zeros((E, np.shape(result.actions)[1]))  # (E, A)

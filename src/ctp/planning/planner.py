@@ -10,12 +10,19 @@ GPU switches beside the plain (reference) path: `amp` (bf16 autocast, CUDA only)
 (torch.compile of the denoiser, any device) and `cuda_graphs` (the CTM decision captured once
 for a fixed (E, N) and replayed, CUDA only; docs/scale-out.md). The noise x_T is always drawn on
 the CPU generator, so every switch starts from the same candidates' noise as the plain path.
+
+Noise: by default the (E * N, H, D) noise of a decision comes from the planner's one generator, so
+a row's candidates depend on the rows planned beside it. With `plan(..., seeds=[...])` row e's
+(N, H, D) noise comes from its own generator seeded with seeds[e], so an environment's plans
+depend on its own seed only, whatever the batch (the evaluation passes one seed per episode and
+step; see ctp.eval.rollout).
 """
 
 from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -214,22 +221,47 @@ class Planner:
             return self._captured(s, last, x_T)
         return self._decide(s, last, x_T)
 
+    def _noise(self, E: int, seeds: Sequence[int] | None) -> Tensor:
+        """x_T = sigma_max * eps, (E * N, H, D) on the CPU: from the planner's generator, or
+        with `seeds` (E ints) row e's (N, H, D) block from a generator seeded with seeds[e]."""
+        N, H, D = self.candidates, self.cfg.data.horizon, self.models.obs_dim
+        sigma_max = self.cfg.edm.sigma_max
+        if seeds is None:
+            return sigma_max * torch.randn((E * N, H, D), generator=self.generator)
+        if len(seeds) != E:
+            raise CTPError(f"seeds must hold one int per observation ({E}), got {len(seeds)}")
+        rows = [
+            torch.randn((N, H, D), generator=torch.Generator().manual_seed(int(seed)))
+            for seed in seeds
+        ]
+        return sigma_max * torch.cat(rows)  # E blocks of (N, H, D) -> (E * N, H, D)
+
     @torch.no_grad()
-    def plan(self, observations: np.ndarray, goals: np.ndarray | None = None) -> PlanResult:
-        """Plan for observations (E, obs_dim); optional goal states (E, obs_dim) inpainted at H - 1."""
+    def plan(
+        self,
+        observations: np.ndarray,
+        goals: np.ndarray | None = None,
+        *,
+        seeds: Sequence[int] | None = None,
+    ) -> PlanResult:
+        """Plan for observations (E, obs_dim); optional goal states (E, obs_dim) inpainted at H - 1.
+
+        seeds: one int per row; when given, row e's candidate noise comes from its own generator
+        seeded with seeds[e] (not from the planner's generator), so the row's plan does not
+        depend on the other rows of the batch.
+        """
         start = time.perf_counter()
-        m, cfg = self.models, self.cfg
+        m = self.models
         obs = np.asarray(observations, dtype=np.float32)
         if obs.ndim != 2 or obs.shape[1] != m.obs_dim:
             raise CTPError(f"observations must have shape (E, {m.obs_dim}), got {obs.shape}")
-        E, N, H, D = obs.shape[0], self.candidates, cfg.data.horizon, m.obs_dim
         s = torch.as_tensor(m.normalizers.states.normalize(obs), device=self.device)  # (E, D)
         last = None
         if goals is not None:
             last = torch.as_tensor(
                 m.normalizers.states.normalize(np.asarray(goals, np.float32)), device=self.device
             )
-        x_T = cfg.edm.sigma_max * torch.randn((E * N, H, D), generator=self.generator)
+        x_T = self._noise(obs.shape[0], seeds)  # (E * N, H, D)
         candidates, values, best, chosen, a = self._run(s, last, x_T.to(self.device))
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import socket
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +19,7 @@ from ctp.eval.rollout import evaluate, merge_runs, noise_seed
 from ctp.eval.workflow import evaluate_run
 from ctp.planning.planner import Planner
 from ctp.training.train import train
+from helpers import free_port, join_env
 
 UMAZE = "maze2d-umaze-v1"
 STEPS = 40  # episode length of these tests
@@ -141,20 +140,8 @@ def test_shards_merge_into_the_whole_evaluation(tiny_run, short_task):
         run([1, 1])
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _worker(rank: int, port: int, run: str, out: str, dump: str) -> None:
-    os.environ.update(
-        RANK=str(rank),
-        LOCAL_RANK=str(rank),
-        WORLD_SIZE=str(WORLD),
-        MASTER_ADDR="127.0.0.1",
-        MASTER_PORT=str(port),
-    )
+    join_env(rank, WORLD, port)
     torch.set_num_threads(1)
     _install_short_umaze()
     results, path, png = evaluate_run(
@@ -172,7 +159,7 @@ def test_two_processes_write_one_results_file_equal_to_one_process(tmp_path, tin
     shared.mkdir()
     dump.mkdir()
     out = shared / "eval.json"
-    mp.spawn(_worker, args=(_free_port(), str(tiny_run), str(out), str(dump)), nprocs=WORLD)
+    mp.spawn(_worker, args=(free_port(), str(tiny_run), str(out), str(dump)), nprocs=WORLD)
     assert sorted(p.name for p in shared.iterdir()) == ["eval.json", "eval.png"]
     written = json.loads(out.read_text())
     ranks = [json.loads((dump / f"rank-{r}.json").read_text()) for r in range(WORLD)]

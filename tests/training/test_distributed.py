@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -20,7 +19,7 @@ from safetensors.torch import load_file
 from torch import nn
 
 from ctp import distributed
-from ctp.config import RunConfig, StageConfig, preset
+from ctp.config import RunConfig, preset
 from ctp.consistency.loss import adaptive_weight
 from ctp.errors import CTPError
 from ctp.models import STAGES, build_teacher, load_run
@@ -34,32 +33,10 @@ from ctp.training.stages import (
     synced_adaptive_weight,
 )
 from ctp.training.train import train
+from helpers import free_port, join_env, tiny_config
 
 WORLD = 2
 OBS_DIM, ACT_DIM = 4, 2
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _config() -> RunConfig:
-    cfg = preset("tiny", "maze2d-umaze-v1")
-    stage = StageConfig(steps=8, lr=1e-3, batch_size=8)
-    return dataclasses.replace(
-        cfg,
-        train=dataclasses.replace(
-            cfg.train,
-            teacher=stage,
-            student=stage,
-            inverse_dynamics=stage,
-            critic=stage,
-            checkpoint_every=3,
-            device="cpu",
-        ),
-    )
 
 
 def _global_batch(cfg: RunConfig) -> Batch:
@@ -108,17 +85,11 @@ def _same_on_every_rank(x: torch.Tensor) -> bool:
 
 
 def _worker(rank: int, port: int, out: str, dataset: str) -> None:
-    os.environ.update(
-        RANK=str(rank),
-        LOCAL_RANK=str(rank),
-        WORLD_SIZE=str(WORLD),
-        MASTER_ADDR="127.0.0.1",
-        MASTER_PORT=str(port),
-    )
+    join_env(rank, WORLD, port)
     torch.set_num_threads(1)
     device, created = distributed.setup(torch.device("cpu"))
     assert created and distributed.world_size() == WORLD and distributed.rank() == rank
-    out_dir, cfg, cpu = Path(out), _config(), torch.device("cpu")
+    out_dir, cfg, cpu = Path(out), tiny_config(8), torch.device("cpu")
     batch = _global_batch(cfg)
 
     # One synchronised step of a deterministic loss and of the teacher's noisy loss.
@@ -200,14 +171,14 @@ def _assert_close(a: dict, b: dict) -> None:
 
 
 def test_two_processes_match_one_process_and_resume(tmp_path, umaze_dataset):
-    mp.spawn(_worker, args=(_free_port(), str(tmp_path), str(umaze_dataset)), nprocs=WORLD)
+    mp.spawn(_worker, args=(free_port(), str(tmp_path), str(umaze_dataset)), nprocs=WORLD)
     ranks = [torch.load(tmp_path / f"step-{r}.pt", weights_only=False) for r in range(WORLD)]
     assert ranks[0]["batch_size"] == 4
     assert not torch.equal(ranks[0]["generator"], ranks[1]["generator"])
     for key in ("critic", "teacher", "teacher_ema"):
         _assert_close(ranks[0][key], ranks[1][key])
 
-    cfg, batch, cpu = _config(), _global_batch(_config()), torch.device("cpu")
+    cfg, batch, cpu = tiny_config(8), _global_batch(tiny_config(8)), torch.device("cpu")
     torch.manual_seed(0)
     critic = CriticStage(cfg, _ShareSampler(batch, 0), cpu, OBS_DIM)
     initial = _flat(critic.model).clone()
@@ -257,7 +228,7 @@ def test_torchrun_trains_every_stage(tmp_path, umaze_dataset):
         "--nnodes=1",
         f"--nproc_per_node={WORLD}",
         "--master_addr=127.0.0.1",
-        f"--master_port={_free_port()}",
+        f"--master_port={free_port()}",
         "-m",
         "ctp",
         "train",
@@ -287,4 +258,4 @@ def test_torchrun_trains_every_stage(tmp_path, umaze_dataset):
 def test_a_batch_that_does_not_split_is_refused(monkeypatch):
     monkeypatch.setattr(distributed, "world_size", lambda: 3)
     with pytest.raises(CTPError, match=r"train.critic.batch_size=8 is not divisible by the 3"):
-        CriticStage(_config(), None, torch.device("cpu"), OBS_DIM)
+        CriticStage(tiny_config(8), None, torch.device("cpu"), OBS_DIM)

@@ -1,6 +1,5 @@
 """Training writes a self-describing run folder, resumes after SIGKILL to the same weights, stops on NaN."""
 
-import dataclasses
 import json
 import signal
 import subprocess
@@ -12,28 +11,10 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from ctp.config import RunConfig, StageConfig, preset
 from ctp.errors import CTPError
 from ctp.models import STAGES, load_run
 from ctp.training.train import train
-
-
-def _config(steps: int = 30) -> RunConfig:
-    cfg = preset("tiny", "maze2d-umaze-v1")
-    stage = StageConfig(steps=steps, lr=1e-3, batch_size=8)
-    return dataclasses.replace(
-        cfg,
-        train=dataclasses.replace(
-            cfg.train,
-            teacher=stage,
-            student=stage,
-            inverse_dynamics=stage,
-            critic=stage,
-            checkpoint_every=3,
-            device="cpu",
-        ),
-    )
-
+from helpers import tiny_config
 
 SCRIPT = """
 import sys, torch
@@ -54,11 +35,11 @@ def _weights(run: Path) -> dict[str, torch.Tensor]:
 
 
 def test_run_folder_rebuilds_itself(tmp_path, umaze_dataset):
-    run = train(_config(6), umaze_dataset, tmp_path / "run", progress=False)
+    run = train(tiny_config(6), umaze_dataset, tmp_path / "run", progress=False)
     for name in ("config.json", "normalizers.json", "metrics.jsonl"):
         assert (run / name).is_file()
     models = load_run(run)
-    assert models.config == _config(6)
+    assert models.config == tiny_config(6)
     assert models.obs_dim == 4 and models.act_dim == 2
     assert all(getattr(models, s) is not None for s in STAGES)
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
@@ -68,7 +49,7 @@ def test_run_folder_rebuilds_itself(tmp_path, umaze_dataset):
 def test_sigkill_then_resume_reaches_the_same_weights(tmp_path, umaze_dataset):
     torch.set_num_threads(1)
     cfg_path = tmp_path / "cfg.json"
-    cfg_path.write_text(_config().to_json())
+    cfg_path.write_text(tiny_config(30).to_json())
     script = tmp_path / "train.py"
     script.write_text(SCRIPT)
 
@@ -106,13 +87,13 @@ def test_nan_loss_stops_with_message_and_keeps_last_checkpoint(
 
     monkeypatch.setattr(stages.TeacherStage, "step", flaky)
     with pytest.raises(CTPError, match="loss became nan at step 7"):
-        train(_config(), umaze_dataset, tmp_path / "run", progress=False)
+        train(tiny_config(30), umaze_dataset, tmp_path / "run", progress=False)
     state = torch.load(tmp_path / "run" / "state" / "teacher.pt", weights_only=False)
     assert state["step"] == 6
     assert not (tmp_path / "run" / "teacher.safetensors").exists()
 
 
 def test_a_different_config_in_the_same_folder_is_refused(tmp_path, umaze_dataset):
-    train(_config(3), umaze_dataset, tmp_path / "run", stages=("critic",), progress=False)
+    train(tiny_config(3), umaze_dataset, tmp_path / "run", stages=("critic",), progress=False)
     with pytest.raises(CTPError, match="different configuration"):
-        train(_config(4), umaze_dataset, tmp_path / "run", progress=False)
+        train(tiny_config(4), umaze_dataset, tmp_path / "run", progress=False)

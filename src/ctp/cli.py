@@ -12,20 +12,18 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import tyro
 
 from ctp.errors import CTPError
-
-Positional = tyro.conf.Positional
 
 
 @dataclass(frozen=True)
 class DataGenerate:
     """Regenerate a D4RL Maze2D dataset with D4RL's waypoint-controller recipe."""
 
-    env_id: Positional[str]
+    env_id: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV_ID")]
     """maze2d-umaze-v1, maze2d-medium-v1 or maze2d-large-v1."""
     out: Path
     """Where to write the HDF5 file (D4RL layout)."""
@@ -43,7 +41,7 @@ class DataGenerate:
 class DataInfo:
     """Print what a dataset file holds: format, episodes, transitions, dimensions, rewards, NaN/inf."""
 
-    path: Positional[Path]
+    path: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="PATH")]
     """A D4RL HDF5 file, a Minari dataset folder, or a file written by ctp."""
     json: bool = False
     """Print one JSON object instead of a table."""
@@ -53,14 +51,14 @@ class DataInfo:
 class Train:
     """Train teacher, CTM student, inverse dynamics and critic (or a subset) into a run folder."""
 
-    env_id: Positional[str]
+    env_id: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="ENV_ID")]
     """D4RL task id (ctp envs lists them), e.g. maze2d-umaze-v1."""
     dataset: Path
     """Offline dataset: D4RL HDF5, Minari folder, or ctp data generate output."""
     out: Path
     """Run folder; re-running the same command resumes an interrupted run."""
-    preset: Literal["paper", "cpu", "demo", "tiny"] = "cpu"
-    """Configuration preset (docs/presets.md)."""
+    preset: Literal["paper", "cpu", "demo", "tiny"] = "paper"
+    """Configuration preset (docs/presets.md): the paper's appendix, or scaled for a CPU."""
     stages: tuple[Literal["teacher", "student", "inverse_dynamics", "critic"], ...] = (
         "teacher",
         "student",
@@ -82,7 +80,7 @@ class Train:
 class Evaluate:
     """Roll out a trained planner and report D4RL normalized scores and decision latency."""
 
-    run_dir: Positional[Path]
+    run_dir: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
     """A trained run folder."""
     episodes: int = 150
     """Episodes to run (the paper: 150)."""

@@ -116,8 +116,8 @@ class Planner:
         """amp: bf16 autocast of the decision on CUDA (ignored on CPU). compile: torch.compile
         the denoiser (student or teacher) on any device. cuda_graphs: on CUDA with the CTM
         sampler, capture the decision for the first (E, N, goals or not) seen and replay it;
-        other shapes run eagerly. Ignored on CPU and for the diffusion sampler, whose Heun
-        loop reads a tensor on the host."""
+        other shapes run eagerly. Ignored on CPU and for the diffusion sampler (the baseline
+        is timed on the plain path)."""
         cfg = models.config
         self.models, self.cfg = models, cfg
         self.sampler = sampler

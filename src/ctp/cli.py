@@ -272,8 +272,8 @@ def _parse(argv: list[str]):
 def _set_threads() -> None:
     """CPU threads for torch: $CTP_THREADS, else 1 on machines with at most 2 cores.
 
-    On the 2-core machines this project is measured on, one thread trains the demo's teacher
-    3.5 times faster than two (26 against 7.5 steps/s, docs/presets.md).
+    On the 2-core machines this project is measured on, one thread trained the demo's teacher
+    faster than two (benchmarks/threads.py; docs/presets.md).
     """
     import torch
 

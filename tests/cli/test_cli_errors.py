@@ -14,6 +14,21 @@ def run_cli(capsys, *argv):
     return exc.value.code, captured.out, captured.err
 
 
+def train_tiny(capsys, dataset, tmp_path):
+    """`ctp train maze2d-umaze-v1 --dataset DATASET --out TMP/run --preset tiny`."""
+    return run_cli(
+        capsys,
+        "train",
+        "maze2d-umaze-v1",
+        "--dataset",
+        str(dataset),
+        "--out",
+        str(tmp_path / "run"),
+        "--preset",
+        "tiny",
+    )
+
+
 def assert_one_line_error(code, err, *needles):
     assert code == 2
     lines = [x for x in err.strip().splitlines() if x]
@@ -59,17 +74,7 @@ def test_missing_key(capsys, tmp_path):
 
 def test_mismatched_lengths(capsys, tmp_path):
     path = write_d4rl(tmp_path / "len.hdf5", rewards=np.zeros(49, np.float32))
-    code, _, err = run_cli(
-        capsys,
-        "train",
-        "maze2d-umaze-v1",
-        "--dataset",
-        str(path),
-        "--out",
-        str(tmp_path / "run"),
-        "--preset",
-        "tiny",
-    )
+    code, _, err = train_tiny(capsys, path, tmp_path)
     assert_one_line_error(code, err, "len.hdf5", "rewards")
 
 
@@ -77,17 +82,7 @@ def test_nan_values_refused_for_training_and_reported_by_info(capsys, tmp_path):
     obs = np.zeros((50, 4), np.float32)
     obs[3, 1] = np.nan
     path = write_d4rl(tmp_path / "nan.hdf5", observations=obs)
-    code, _, err = run_cli(
-        capsys,
-        "train",
-        "maze2d-umaze-v1",
-        "--dataset",
-        str(path),
-        "--out",
-        str(tmp_path / "run"),
-        "--preset",
-        "tiny",
-    )
+    code, _, err = train_tiny(capsys, path, tmp_path)
     assert_one_line_error(code, err, "nan.hdf5", "observations")
     main(["data", "info", str(path), "--json"])
     assert '"observations": 1' in capsys.readouterr().out
@@ -95,17 +90,7 @@ def test_nan_values_refused_for_training_and_reported_by_info(capsys, tmp_path):
 
 def test_observation_dimension_mismatch(capsys, tmp_path):
     path = write_d4rl(tmp_path / "dim.hdf5", obs_dim=5, observations=np.zeros((50, 5), np.float32))
-    code, _, err = run_cli(
-        capsys,
-        "train",
-        "maze2d-umaze-v1",
-        "--dataset",
-        str(path),
-        "--out",
-        str(tmp_path / "run"),
-        "--preset",
-        "tiny",
-    )
+    code, _, err = train_tiny(capsys, path, tmp_path)
     assert_one_line_error(code, err, "dim.hdf5", "5", "4")
 
 
@@ -161,15 +146,5 @@ def test_data_info_json_keys(capsys, umaze_dataset):
 
 def test_action_dimension_mismatch(capsys, tmp_path):
     path = write_d4rl(tmp_path / "act.hdf5", actions=np.zeros((50, 3), np.float32))
-    code, _, err = run_cli(
-        capsys,
-        "train",
-        "maze2d-umaze-v1",
-        "--dataset",
-        str(path),
-        "--out",
-        str(tmp_path / "run"),
-        "--preset",
-        "tiny",
-    )
+    code, _, err = train_tiny(capsys, path, tmp_path)
     assert_one_line_error(code, err, "act.hdf5", "action dimension 3", "expects 2")

@@ -8,6 +8,7 @@ without running a collective. docs/scale-out.md describes how training uses thes
 
 from __future__ import annotations
 
+import gc
 import os
 from typing import Any
 
@@ -75,9 +76,15 @@ def setup(device: torch.device) -> tuple[torch.device, bool]:
 
 
 def shutdown() -> None:
-    """Leave the process group (no barrier: a rank that failed must not wait for the others)."""
+    """Leave the process group (no barrier: a rank that failed must not wait for the others).
+
+    Objects that still hold the group (a DataParallel module in a reference cycle) are collected
+    first, so that the group's threads are stopped here and not while the interpreter exits.
+    """
     if dist.is_available() and dist.is_initialized():
+        gc.collect()
         dist.destroy_process_group()
+        gc.collect()
 
 
 def barrier() -> None:

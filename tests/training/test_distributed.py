@@ -218,6 +218,15 @@ def test_two_processes_match_one_process_and_resume(tmp_path, umaze_dataset):
         train(cfg, umaze_dataset, resumed, progress=False)
 
 
+def _rank_logs(log_dir: Path) -> str:
+    """The tail of every rank's stderr that torchrun kept in log_dir (to tell which rank died)."""
+    parts = [
+        f"--- {path.relative_to(log_dir)}:\n{path.read_text()[-1500:]}"
+        for path in sorted(log_dir.rglob("stderr.log"))
+    ]
+    return "\n".join(parts)
+
+
 def test_torchrun_trains_every_stage(tmp_path, umaze_dataset):
     run = tmp_path / "run"
     env = dict(os.environ, OMP_NUM_THREADS="1", MASTER_ADDR="127.0.0.1")
@@ -229,6 +238,8 @@ def test_torchrun_trains_every_stage(tmp_path, umaze_dataset):
         f"--nproc_per_node={WORLD}",
         "--master_addr=127.0.0.1",
         f"--master_port={free_port()}",
+        f"--log-dir={tmp_path / 'logs'}",
+        "--tee=3",
         "-m",
         "ctp",
         "train",
@@ -244,7 +255,7 @@ def test_torchrun_trains_every_stage(tmp_path, umaze_dataset):
         "--no-progress",
     ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.returncode == 0, _rank_logs(tmp_path / "logs") + proc.stderr[-2000:]
     models = load_run(run)
     assert all(getattr(models, s) is not None for s in STAGES)
     state = torch.load(run / "state" / "student.pt", weights_only=False)

@@ -166,6 +166,7 @@ def train(
                 stop_after=stop_after,
                 time_limit_s=time_limit_s,
             )
+            del stage  # its DataParallel modules hold the process group
             if not (run_dir / f"{name}.safetensors").is_file():
                 break
     finally:

@@ -4,10 +4,15 @@ diffusion baseline on the same checkpoints.
 For each maze: regenerate the dataset at the paper's size, train the four models (resumable),
 evaluate CTP with 1 and 2 steps and the diffusion baseline with K = 1, 2, 5, 10, 20, 40 Heun
 steps, time one decision of each (1 environment x 50 candidates), and write
-benchmarks/results/maze2d.json, maze2d.md and the two figures. Every step skips what is already
-done, so the command can be re-run (also across sessions) until everything is there.
+benchmarks/results/maze2d.json, maze2d.md and the two figures. Each evaluation and each latency
+race is its own file under benchmarks/results/maze2d/, and the report is rebuilt from those files:
+every step skips what is already there, so the command can be re-run (also across sessions)
+until everything is, and processes that run different mazes or `--evals` side by side do not
+overwrite each other's results.
 
     python benchmarks/maze2d.py --mazes umaze --preset cpu
+    python benchmarks/maze2d.py --mazes medium --evals ctm-1 ctm-2
+    python benchmarks/maze2d.py --report-only
 """
 
 from __future__ import annotations
@@ -30,18 +35,32 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
     "maze2d-medium-v1": {"CTP": (167.1, 2.4), "Diffuser": (121.5, 2.7), "RACTD": (130.8, 1.8)},
     "maze2d-large-v1": {"CTP": (216.7, 3.4), "Diffuser": (123.0, 6.4), "RACTD": (143.8, 0.0)},
 }
-CTM_STEPS = (1, 2)
-DIFFUSION_STEPS = (1, 2, 5, 10, 20, 40)
+PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
+OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
 
 
-def _settings(sampler: str, steps: int, args) -> int:
+def _split(name: str) -> tuple[str, int]:
+    sampler, steps = name.rsplit("-", 1)
+    return sampler, int(steps)
+
+
+def _episodes(name: str, args) -> int:
     """Episodes for one evaluation: the expensive diffusion settings get fewer."""
+    sampler, steps = _split(name)
     if sampler == "diffusion" and steps >= args.expensive_from:
         return args.expensive_episodes
     return args.episodes
 
 
-def run_maze(env_id: str, args, all_results: dict, races: dict) -> None:
+def _write(path: Path, text: str) -> None:
+    """Write through a temporary file, so that a reader (another benchmark process) never sees
+    half a file."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def run_maze(env_id: str, args) -> None:
     from ctp.config import preset
     from ctp.datagen.maze2d import generate_maze2d
     from ctp.eval.workflow import evaluate_run
@@ -52,23 +71,19 @@ def run_maze(env_id: str, args, all_results: dict, races: dict) -> None:
         generate_maze2d(env_id, dataset, seed=0, progress=True)
     run_dir = CHECKPOINTS / env_id
     train(preset(args.preset, env_id), dataset, run_dir, progress=True)
-    races[env_id] = latency_race(env_id, args)
-
-    out_dir = RESULTS / "maze2d"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    results = all_results[env_id] = []
-    write_report(all_results, races, args)
-    plan = [("ctm", s) for s in CTM_STEPS] + [("diffusion", k) for k in DIFFUSION_STEPS]
-    for sampler, steps in plan:
-        if sampler == "diffusion" and steps in args.skip_diffusion:
-            continue
-        out = out_dir / f"{env_id}-{sampler}-{steps}.json"
+    OUT.mkdir(parents=True, exist_ok=True)
+    race = OUT / f"{env_id}-latency.json"
+    if args.latency and (args.rerun_latency or not race.is_file()):
+        _write(race, json.dumps(latency_race(env_id, args), indent=2))
+    write_report()
+    for name in args.evals:
+        sampler, steps = _split(name)
+        out = OUT / f"{env_id}-{name}.json"
         if out.is_file():
-            results.append(json.loads(out.read_text()))
             continue
         r, _, png = evaluate_run(
             run_dir,
-            episodes=_settings(sampler, steps, args),
+            episodes=_episodes(name, args),
             sampler=sampler,
             steps=steps,
             num_envs=args.envs,
@@ -77,40 +92,44 @@ def run_maze(env_id: str, args, all_results: dict, races: dict) -> None:
             out=out,
             plot=True,
         )
-        if png is not None and sampler == "ctm" and steps == 1:
+        if png is not None and name == "ctm-1":
             shutil.copy(png, RESULTS / f"{env_id}-ctp-1.png")
-        results.append(r)
-        write_report(all_results, races, args)
-        print(f"{env_id} {sampler}-{steps}: {r['normalized_score']}", flush=True)
+        write_report()
+        print(f"{env_id} {name}: {r['normalized_score']}", flush=True)
 
 
 def latency_race(env_id: str, args) -> dict:
-    """One decision, 1 environment x 50 candidates: CTP (1, 2 steps) vs diffusion (every K)."""
+    """One decision, 1 environment x 50 candidates: CTP (1, 2 steps) vs diffusion (every K),
+    with --latency-threads torch threads (the provenance's device names how many)."""
     from ctp.eval.latency import component_costs, measure_latency
     from ctp.models import load_run
     from ctp.planning.planner import Planner
     from ctp.provenance import provenance
 
-    models = load_run(CHECKPOINTS / env_id, device=args.device)
-    env = _make(env_id)
-    obs = env.reset(seed=0)[0][None].astype(np.float32)
-    rows = {}
-    for sampler, steps in [("ctm", s) for s in CTM_STEPS] + [
-        ("diffusion", k) for k in DIFFUSION_STEPS
-    ]:
-        planner = Planner(models, sampler=sampler, steps=steps, candidates=50, device=args.device)
-        rows[f"{sampler}-{steps}"] = measure_latency(planner, obs, warmup=3, repeats=10)
-    ctp = Planner(models, sampler="ctm", steps=1, candidates=50, device=args.device)
-    costs = component_costs(ctp, 1)
-    c = costs["c"]
-    return {
-        "env": env_id,
-        "latency_ms": rows,
-        "c": c,
-        "ratio_20_over_1": rows["diffusion-20"]["median_ms"] / rows["ctm-1"]["median_ms"],
-        "ratio_ceiling": (39 + c) / (1 + c),
-        **provenance(args.device),
-    }
+    threads = torch.get_num_threads()
+    torch.set_num_threads(args.latency_threads or threads)
+    try:
+        models = load_run(CHECKPOINTS / env_id, device=args.device)
+        obs = _make(env_id).reset(seed=0)[0][None].astype(np.float32)  # (1, obs_dim)
+        rows = {}
+        for name in PLAN:
+            sampler, steps = _split(name)
+            planner = Planner(
+                models, sampler=sampler, steps=steps, candidates=50, device=args.device
+            )
+            rows[name] = measure_latency(planner, obs, warmup=3, repeats=10)
+        ctp = Planner(models, sampler="ctm", steps=1, candidates=50, device=args.device)
+        c = component_costs(ctp, 1)["c"]
+        return {
+            "env": env_id,
+            "latency_ms": rows,
+            "c": c,
+            "ratio_20_over_1": rows["diffusion-20"]["median_ms"] / rows["ctm-1"]["median_ms"],
+            "ratio_ceiling": (39 + c) / (1 + c),
+            **provenance(args.device),
+        }
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _make(env_id: str):
@@ -129,9 +148,26 @@ def _cell(by: dict, key: tuple) -> str:
     return _fmt(by[key]["normalized_score"]) + f" (n={by[key]['episodes']})"
 
 
-def write_report(all_results: dict, races: dict, args) -> None:
-    (RESULTS / "maze2d.json").write_text(
-        json.dumps({"evaluations": all_results, "latency": races}, indent=2)
+def collect() -> tuple[dict, dict]:
+    """Every evaluation and latency race on disk: ({env: [results in PLAN order]}, {env: race})."""
+    evaluations, races = {}, {}
+    for env_id in MAZES.values():
+        rows = [OUT / f"{env_id}-{name}.json" for name in PLAN]
+        rows = [json.loads(path.read_text()) for path in rows if path.is_file()]
+        if rows:
+            evaluations[env_id] = rows
+        race = OUT / f"{env_id}-latency.json"
+        if race.is_file():
+            races[env_id] = json.loads(race.read_text())
+    return evaluations, races
+
+
+def write_report() -> None:
+    """maze2d.json, maze2d.md and the two figures, from every result file under results/maze2d."""
+    all_results, races = collect()
+    _write(
+        RESULTS / "maze2d.json",
+        json.dumps({"evaluations": all_results, "latency": races}, indent=2),
     )
     lines = [
         "# Maze2D benchmark",
@@ -153,15 +189,16 @@ def write_report(all_results: dict, races: dict, args) -> None:
         )
     lines += ["", "## Every evaluation", ""]
     lines += [
-        "| maze | sampler | steps | NFE | episodes | normalized score | success | decision ms (E envs) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| maze | sampler | steps | NFE | episodes | normalized score | success | decision ms (E envs) | wall min | commit | date |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id, results in all_results.items():
         for r in results:
             lines.append(
                 f"| {env_id} | {r['sampler']} | {r['steps']} | {r['nfe_per_decision']} | "
                 f"{r['episodes']} | {_fmt(r['normalized_score'])} | {r['success_rate']:.2f} | "
-                f"{r['latency_ms']['median']:.1f} ({r['num_envs']}) |"
+                f"{r['latency_ms']['median']:.1f} ({r['num_envs']}) | "
+                f"{r['wall_seconds'] / 60:.1f} | {r['git_commit'][:7]} | {r['date'][:10]} |"
             )
     lines += ["", "## Latency, 1 environment x 50 candidates", ""]
     for env_id, race in races.items():
@@ -170,13 +207,17 @@ def write_report(all_results: dict, races: dict, args) -> None:
             f"- {env_id}: CTP-1 {lat['ctm-1']['median_ms']:.1f} ms, diffusion-20 "
             f"{lat['diffusion-20']['median_ms']:.1f} ms, ratio {race['ratio_20_over_1']:.1f}x "
             f"(ceiling (39 + c) / (1 + c) = {race['ratio_ceiling']:.1f}x with c = {race['c']:.3f}); "
-            f"{race['device']}, commit {race['git_commit']}, {race['date']}"
+            f"{race['device']}, commit {race['git_commit'][:7]}, {race['date']}"
         )
     lines += ["", "## Targets", ""]
     lines += _targets(all_results, races)
     lines += ["", "![score](maze2d-score.png)", "", "![latency](maze2d-latency.png)", ""]
-    (RESULTS / "maze2d.md").write_text("\n".join(lines))
+    _write(RESULTS / "maze2d.md", "\n".join(lines))
     _plots(all_results, races)
+
+
+def _verdict(ok: bool, miss: float, unit: str = "") -> str:
+    return "met" if ok else f"missed by {miss:.1f}{unit}"
 
 
 def _targets(all_results: dict, races: dict) -> list[str]:
@@ -185,25 +226,38 @@ def _targets(all_results: dict, races: dict) -> list[str]:
         by = {(r["sampler"], r["steps"]): r for r in results}
         if ("ctm", 1) not in by:
             continue
-        ours = by[("ctm", 1)]["normalized_score"]["mean"]
+        ctp = by[("ctm", 1)]
+        ours = ctp["normalized_score"]["mean"]
         diffuser = PAPER[env_id]["Diffuser"][0]
         out.append(
-            f"- {env_id}: CTP-1 {ours:.1f} vs paper Diffuser {diffuser}: "
-            f"{'met' if ours >= diffuser else f'missed by {diffuser - ours:.1f}'}"
+            f"- {env_id}: CTP-1 {ours:.1f} (n={ctp['episodes']}) vs paper Diffuser {diffuser}: "
+            f"{_verdict(ours >= diffuser, diffuser - ours)}"
         )
         if ("diffusion", 20) in by:
             d20 = by[("diffusion", 20)]["normalized_score"]["mean"]
             out.append(
                 f"- {env_id}: CTP-1 {ours:.1f} vs our diffusion-20 {d20:.1f}: "
-                f"{'met' if ours >= d20 else f'missed by {d20 - ours:.1f}'}"
+                f"{_verdict(ours >= d20, d20 - ours)}"
+            )
+        else:
+            out.append(
+                f"- {env_id}: CTP-1 vs our diffusion-20: not measured (diffusion-20 not run)"
+            )
+        if env_id == "maze2d-umaze-v1" and ctp["episodes"] >= 150:
+            minutes = ctp["wall_seconds"] / 60
+            out.append(
+                f"- {env_id}: 150-episode CTP-1 evaluation {minutes:.1f} min on "
+                f"{ctp['device']}, {ctp['num_envs']} envs at a time (target <= 10 min: "
+                f"{_verdict(minutes <= 10, minutes - 10, ' min')})"
             )
     for env_id, race in races.items():
         ratio, ceiling = race["ratio_20_over_1"], race["ratio_ceiling"]
         ctp_ms = race["latency_ms"]["ctm-1"]["median_ms"]
+        need = max(30.0, 0.9 * ceiling)
         out.append(
             f"- {env_id}: latency ratio {ratio:.1f}x (target >= 30x and >= 90 % of {ceiling:.1f}x: "
-            f"{'met' if ratio >= 30 and ratio >= 0.9 * ceiling else 'missed'}); CTP-1 {ctp_ms:.1f} ms "
-            f"(target <= 15 ms: {'met' if ctp_ms <= 15 else 'missed'})"
+            f"{_verdict(ratio >= need, need - ratio, 'x')}); CTP-1 {ctp_ms:.1f} ms "
+            f"(target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')})"
         )
     return out
 
@@ -249,12 +303,18 @@ def _plots(all_results: dict, races: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mazes", nargs="+", default=list(MAZES), choices=list(MAZES))
+    parser.add_argument("--evals", nargs="*", default=PLAN, choices=PLAN, help="which to run")
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--episodes", type=int, default=150)
     parser.add_argument("--expensive-episodes", type=int, default=30)
     parser.add_argument("--expensive-from", type=int, default=10, help="diffusion K from which")
-    parser.add_argument("--skip-diffusion", type=int, nargs="*", default=[])
-    parser.add_argument("--envs", type=int, default=50)
+    parser.add_argument("--envs", type=int, default=16, help="environments stepped together")
+    parser.add_argument("--no-latency", dest="latency", action="store_false")
+    parser.add_argument("--rerun-latency", action="store_true", help="replace a measured race")
+    parser.add_argument(
+        "--latency-threads", type=int, default=0, help="torch threads for the race (0: as trained)"
+    )
+    parser.add_argument("--report-only", action="store_true", help="rewrite the report and stop")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
     args = parser.parse_args()
@@ -264,13 +324,10 @@ def main() -> None:
     git_commit()  # pin the commit this process's code comes from
     # One thread: on the 2-core machines measured here two threads run 3.5x slower.
     torch.set_num_threads(int(os.environ.get("CTP_THREADS", "1")))
-    all_results, races = {}, {}
-    existing = RESULTS / "maze2d.json"
-    if existing.is_file():
-        old = json.loads(existing.read_text())
-        all_results, races = old.get("evaluations", {}), old.get("latency", {})
-    for maze in args.mazes:
-        run_maze(MAZES[maze], args, all_results, races)
+    if not args.report_only:
+        for maze in args.mazes:
+            run_maze(MAZES[maze], args)
+    write_report()
     print((RESULTS / "maze2d.md").read_text())
 
 

@@ -294,7 +294,8 @@ def _plots(all_results: dict, races: dict) -> None:
             ax.set_yscale("log")
         ax.set_xlabel("denoising steps N (CTM jumps or Heun steps K)")
         ax.set_ylabel(ylabel)
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(RESULTS / name, dpi=120)
         plt.close(fig)

@@ -1,0 +1,89 @@
+"""The Maze2D benchmark's report: built from the per-evaluation files, with its target verdicts."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "maze2d.py"
+
+
+@pytest.fixture
+def bench(tmp_path, monkeypatch):
+    spec = importlib.util.spec_from_file_location("maze2d_bench", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    monkeypatch.setattr(module, "RESULTS", tmp_path)
+    monkeypatch.setattr(module, "OUT", tmp_path / "maze2d")
+    (tmp_path / "maze2d").mkdir()
+    return module
+
+
+def _evaluation(sampler: str, steps: int, score: float, episodes: int, wall_s: float) -> dict:
+    return {
+        "sampler": sampler,
+        "steps": steps,
+        "nfe_per_decision": steps if sampler == "ctm" else 2 * steps - 1,
+        "episodes": episodes,
+        "normalized_score": {"mean": score, "stderr": 2.0},
+        "success_rate": 0.9,
+        "latency_ms": {"median": 100.0},
+        "num_envs": 16,
+        "wall_seconds": wall_s,
+        "git_commit": "abcdef0123",
+        "date": "2026-12-12T00:00:00+00:00",
+        "device": "CPU",
+    }
+
+
+def _race(ctp_ms: float, d20_ms: float, c: float) -> dict:
+    lat = {f"ctm-{s}": {"median_ms": ctp_ms * s} for s in (1, 2)}
+    lat |= {f"diffusion-{k}": {"median_ms": ctp_ms * (2 * k - 1)} for k in (1, 2, 5, 10, 40)}
+    lat["diffusion-20"] = {"median_ms": d20_ms}
+    return {
+        "latency_ms": lat,
+        "c": c,
+        "ratio_20_over_1": d20_ms / ctp_ms,
+        "ratio_ceiling": (39 + c) / (1 + c),
+        "device": "CPU",
+        "git_commit": "abcdef0123",
+        "date": "2026-12-12",
+    }
+
+
+def _put(bench, name: str, obj: dict) -> None:
+    (bench.OUT / f"{name}.json").write_text(json.dumps(obj))
+
+
+def test_report_reads_every_file_and_states_each_miss(bench):
+    _put(bench, "maze2d-umaze-v1-ctm-1", _evaluation("ctm", 1, 100.0, 150, 900.0))
+    _put(bench, "maze2d-umaze-v1-diffusion-20", _evaluation("diffusion", 20, 110.0, 30, 5000.0))
+    _put(bench, "maze2d-large-v1-ctm-1", _evaluation("ctm", 1, 130.0, 150, 3000.0))
+    _put(bench, "maze2d-umaze-v1-latency", _race(ctp_ms=16.0, d20_ms=320.0, c=0.0))
+    bench.write_report()
+
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    report = json.loads((bench.RESULTS / "maze2d.json").read_text())
+    assert list(report["evaluations"]) == ["maze2d-umaze-v1", "maze2d-large-v1"]
+    assert [r["steps"] for r in report["evaluations"]["maze2d-umaze-v1"]] == [1, 20]
+    assert "| maze2d-large-v1 | 130.0 ± 2.0 (n=150) | not run | not run | 216.7 ± 3.4" in md
+    assert "CTP-1 100.0 (n=150) vs paper Diffuser 113.9: missed by 13.9" in md
+    assert "CTP-1 130.0 (n=150) vs paper Diffuser 123.0: met" in md
+    assert "CTP-1 100.0 vs our diffusion-20 110.0: missed by 10.0" in md
+    assert "(target <= 10 min: missed by 5.0 min)" in md
+    # ratio 20x against max(30, 0.9 * 39) = 35.1x; 16 ms against 15 ms
+    assert "latency ratio 20.0x (target >= 30x and >= 90 % of 39.0x: missed by 15.1x)" in md
+    assert "CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms)" in md
+    assert (bench.RESULTS / "maze2d-score.png").stat().st_size > 0
+    assert (bench.RESULTS / "maze2d-latency.png").stat().st_size > 0
+
+
+def test_a_met_latency_target_says_so(bench):
+    _put(bench, "maze2d-medium-v1-latency", _race(ctp_ms=10.0, d20_ms=380.0, c=0.1))
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    assert "latency ratio 38.0x (target >= 30x and >= 90 % of 35.5x: met); CTP-1 10.0 ms" in md
+    assert "(target <= 15 ms: met)" in md

@@ -243,13 +243,8 @@ def _targets(all_results: dict, races: dict) -> list[str]:
             out.append(
                 f"- {env_id}: CTP-1 vs our diffusion-20: not measured (diffusion-20 not run)"
             )
-        if env_id == "maze2d-umaze-v1" and ctp["episodes"] >= 150:
-            minutes = ctp["wall_seconds"] / 60
-            out.append(
-                f"- {env_id}: 150-episode CTP-1 evaluation {minutes:.1f} min on "
-                f"{ctp['device']}, {ctp['num_envs']} envs at a time (target <= 10 min: "
-                f"{_verdict(minutes <= 10, minutes - 10, ' min')})"
-            )
+        if env_id == "maze2d-umaze-v1":
+            out += _eval_time_targets(env_id, ctp)
     for env_id, race in races.items():
         ratio, ceiling = race["ratio_20_over_1"], race["ratio_ceiling"]
         ctp_ms = race["latency_ms"]["ctm-1"]["median_ms"]
@@ -258,6 +253,28 @@ def _targets(all_results: dict, races: dict) -> list[str]:
             f"- {env_id}: latency ratio {ratio:.1f}x (target >= 30x and >= 90 % of {ceiling:.1f}x: "
             f"{_verdict(ratio >= need, need - ratio, 'x')}); CTP-1 {ctp_ms:.1f} ms "
             f"(target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')})"
+        )
+    return out
+
+
+def _eval_time_targets(env_id: str, ctp: dict) -> list[str]:
+    """The 150-episode U-Maze wall-clock target, for the benchmark's own CTP-1 evaluation and
+    for every timing run beside it (`ctp evaluate` under torchrun, written to
+    results/maze2d/<env>-ctm-1-procs<K>.json), each compared episode by episode with the first."""
+    out = []
+    runs = [ctp] + [
+        json.loads(p.read_text()) for p in sorted(OUT.glob(f"{env_id}-ctm-1-procs*.json"))
+    ]
+    for r in runs:
+        if r["episodes"] < 150:
+            continue
+        minutes = r["wall_seconds"] / 60
+        same = sum(a == b for a, b in zip(r["episode_scores"], ctp["episode_scores"], strict=False))
+        out.append(
+            f"- {env_id}: 150-episode CTP-1 evaluation {minutes:.1f} min with "
+            f"{r.get('processes', 1)} process(es) on {r['device']}, {r['num_envs']} envs at a time "
+            f"per process (target <= 10 min: {_verdict(minutes <= 10, minutes - 10, ' min')})"
+            + ("" if r is ctp else f"; {same} of {r['episodes']} episode scores equal the above")
         )
     return out
 

@@ -36,6 +36,7 @@ def _evaluation(sampler: str, steps: int, score: float, episodes: int, wall_s: f
         "git_commit": "abcdef0123",
         "date": "2026-12-12T00:00:00+00:00",
         "device": "CPU",
+        "episode_scores": [score] * episodes,
     }
 
 
@@ -63,6 +64,9 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     _put(bench, "maze2d-umaze-v1-diffusion-20", _evaluation("diffusion", 20, 110.0, 30, 5000.0))
     _put(bench, "maze2d-large-v1-ctm-1", _evaluation("ctm", 1, 130.0, 150, 3000.0))
     _put(bench, "maze2d-umaze-v1-latency", _race(ctp_ms=16.0, d20_ms=320.0, c=0.0))
+    sharded = _evaluation("ctm", 1, 100.0, 150, 420.0) | {"processes": 2}
+    sharded["episode_scores"][:3] = [0.0, 0.0, 0.0]
+    _put(bench, "maze2d-umaze-v1-ctm-1-procs2", sharded)
     bench.write_report()
 
     md = (bench.RESULTS / "maze2d.md").read_text()
@@ -73,7 +77,10 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert "CTP-1 100.0 (n=150) vs paper Diffuser 113.9: missed by 13.9" in md
     assert "CTP-1 130.0 (n=150) vs paper Diffuser 123.0: met" in md
     assert "CTP-1 100.0 vs our diffusion-20 110.0: missed by 10.0" in md
+    assert "evaluation 15.0 min with 1 process(es) on CPU, 16 envs" in md
     assert "(target <= 10 min: missed by 5.0 min)" in md
+    assert "7.0 min with 2 process(es)" in md
+    assert "(target <= 10 min: met); 147 of 150 episode scores equal the above" in md
     # ratio 20x against max(30, 0.9 * 39) = 35.1x; 16 ms against 15 ms
     assert "latency ratio 20.0x (target >= 30x and >= 90 % of 39.0x: missed by 15.1x)" in md
     assert "CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms)" in md

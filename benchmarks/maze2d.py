@@ -189,17 +189,28 @@ def write_report() -> None:
         )
     lines += ["", "## Every evaluation", ""]
     lines += [
-        "| maze | sampler | steps | NFE | episodes | normalized score | success | decision ms (E envs) | wall min | commit | date |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| maze | sampler | steps | NFE | episodes | normalized score | DV accounting | success | decision ms (E envs) | wall min | commit | date |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id, results in all_results.items():
         for r in results:
+            latched = (
+                _fmt(r["normalized_score_latched"]) if "normalized_score_latched" in r else "-"
+            )
             lines.append(
                 f"| {env_id} | {r['sampler']} | {r['steps']} | {r['nfe_per_decision']} | "
-                f"{r['episodes']} | {_fmt(r['normalized_score'])} | {r['success_rate']:.2f} | "
+                f"{r['episodes']} | {_fmt(r['normalized_score'])} | {latched} | "
+                f"{r['success_rate']:.2f} | "
                 f"{r['latency_ms']['median']:.1f} ({r['num_envs']}) | "
                 f"{r['wall_seconds'] / 60:.1f} | {r['git_commit'][:7]} | {r['date'][:10]} |"
             )
+    lines += [
+        "",
+        "The normalized score is D4RL's: the sum of the sparse rewards over the whole episode, so",
+        "only steps spent within 0.5 of the goal count (Diffuser's accounting). DV accounting",
+        "counts every step from the first goal hit on, whether the agent stays or not; it is",
+        "computed from the same episodes, for comparison with papers that score that way.",
+    ]
     lines += ["", "## Latency, 1 environment x 50 candidates", ""]
     for env_id, race in races.items():
         lat = race["latency_ms"]

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ctp.eval.metrics import (
+    latched_return,
     latency_summary_ms,
     mean,
     mean_stderr,
@@ -93,6 +94,7 @@ def _run(has_success: bool = True) -> EvalRun:
         scores=[10.0, 20.0, 30.0],
         normalized_scores=[1.0, 2.0, 6.0],
         successes=[True, False, True],
+        first_rewards=[1, None, 200],
         has_success=has_success,
         lengths=[300, 300, 300],
         latencies=[0.004, 0.002, 0.003, 0.001],
@@ -121,7 +123,17 @@ def test_results_dict_has_every_key_and_the_right_numbers(fake_planner):
     assert res["decisions"] == 4 and res["env_steps"] == 900
     assert res["episode_returns"] == [10.0, 20.0, 30.0]
     assert res["episode_scores"] == [1.0, 2.0, 6.0]
+    assert res["episode_first_reward_steps"] == [1, None, 200]
+    # DV's accounting: 300 - 1 + 1, 0 and 300 - 200 + 1 steps, D4RL-normalised (23.85 / 161.86).
+    latched = [100 * (r - 23.85) / (161.86 - 23.85) for r in (300.0, 0.0, 101.0)]
+    assert res["normalized_score_latched"]["mean"] == pytest.approx(np.mean(latched))
     assert results_dict(_run(False), planner, "maze2d-umaze-v1", 3, 5)["success_rate"] is None
+
+
+def test_latched_return_counts_from_the_first_reward_on():
+    assert latched_return(300, 1) == 300.0
+    assert latched_return(300, 300) == 1.0
+    assert latched_return(300, None) == 0.0
 
 
 def test_results_table_is_aligned(fake_planner):

@@ -28,6 +28,7 @@ def test_countdown_lengths_returns_and_lockstep_batches(fake_planner, use_countd
     assert run.returns == [float(t) for t in lengths]
     assert run.normalized_scores == pytest.approx([25.0 * t for t in lengths])
     assert run.successes == [t >= 5 for t in lengths]
+    assert run.first_rewards == [1] * 7  # a reward at every step
     assert run.has_success
     assert planner.reseeds == [10, 13, 16]
     # Batch {0,1,2} has lengths 3,4,5: 3 steps with 3 envs, then 2 and 1 envs.
@@ -73,6 +74,11 @@ def test_results_do_not_depend_on_num_envs_in_the_maze(fake_planner, pd_controll
     assert max(runs[1].returns) > 100 and min(runs[1].returns) < max(runs[1].returns)
     # Returns are the raw sum of rewards over the whole episode.
     assert runs[1].returns[0] == runs[1].recordings[0].rewards.sum()
+    rewards = runs[1].recordings[0].rewards  # (T,)
+    hits = np.flatnonzero(rewards > 0)
+    assert runs[1].first_rewards[0] == (int(hits[0]) + 1 if hits.size else None)
+    assert runs[1].first_rewards == runs[3].first_rewards
+    assert None in runs[1].first_rewards and any(t is not None for t in runs[1].first_rewards)
 
 
 def test_vector_envs_match_the_plain_list(fake_planner, use_countdown, monkeypatch):

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ctp.envs.registry import ScoreMode
+from ctp.envs.registry import ScoreMode, get_task
 from ctp.provenance import provenance
 
 if TYPE_CHECKING:
@@ -70,6 +70,16 @@ def latency_summary_ms(seconds: Sequence[float]) -> dict[str, float]:
     return {"median": median(ms), "p90": p90(ms), "mean": mean(ms)}
 
 
+def latched_return(length: int, first_reward: int | None) -> float:
+    """DV's Maze2D accounting: 1 for the step of the first reward and for every later step.
+
+    An episode of `length` steps whose first reward came at 1-based step t scores length - t + 1
+    (0 without a reward), whether or not the agent stays at the goal; D4RL's sum counts only the
+    steps spent within the goal radius. Reported beside the sum, never in its place.
+    """
+    return 0.0 if first_reward is None else float(length - first_reward + 1)
+
+
 def results_dict(
     run: EvalRun,
     planner: Any,
@@ -81,7 +91,8 @@ def results_dict(
     """The JSON record of one evaluation: settings, summaries, per-episode lists and provenance.
 
     `episode_returns` are the raw summed rewards R; `episode_scores` the D4RL normalised scores
-    of task_score(R), whose mean ± s.e. is `normalized_score`. `success_rate` is None when the
+    of task_score(R), whose mean ± s.e. is `normalized_score`. Maze2D results also carry
+    `normalized_score_latched`, the same episodes under DV's accounting (`latched_return`). `success_rate` is None when the
     environment reports no success signal (locomotion). `decisions` counts planner calls (one
     call plans for every active environment at once); `latency_ms` summarises those calls.
     Keys of `extra` are added last and win over the computed ones.
@@ -108,7 +119,16 @@ def results_dict(
         "episode_scores": [float(s) for s in run.normalized_scores],
         "episode_lengths": [int(t) for t in run.lengths],
         "episode_successes": [bool(s) for s in run.successes],
+        "episode_first_reward_steps": list(run.first_rewards),
     }
+    if run.score_mode == "sum" and env_id.startswith("maze2d"):
+        latched = [
+            latched_return(length, hit)
+            for length, hit in zip(run.lengths, run.first_rewards, strict=True)
+        ]
+        results["normalized_score_latched"] = mean_stderr(
+            [get_task(env_id).normalized_score(r) for r in latched]
+        )
     results.update(provenance(planner.device))
     results.update(extra or {})
     return results

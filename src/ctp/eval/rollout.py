@@ -73,6 +73,7 @@ class EvalRun:
 
     returns: summed rewards R; scores: task_score(R); normalized_scores: D4RL scores of those;
     successes: goal reached (info["success"] ever true) or, for kitchen, all four subtasks;
+    first_rewards: the 1-based step of the episode's first positive reward (None if none);
     has_success: whether the environment gives a success signal at all; latencies: seconds of
     every planner call; batch_sizes: environments planned for in each of those calls.
     """
@@ -87,6 +88,7 @@ class EvalRun:
     scores: list[float] = field(default_factory=list)
     normalized_scores: list[float] = field(default_factory=list)
     successes: list[bool] = field(default_factory=list)
+    first_rewards: list[int | None] = field(default_factory=list)
     has_success: bool = False
     lengths: list[int] = field(default_factory=list)
     latencies: list[float] = field(default_factory=list)
@@ -257,7 +259,7 @@ def evaluate(
     pool: _Pool = _VectorPool(task, E) if use_vector else _ListPool(task, E)
     run = EvalRun(task.name, task.score_mode, E, seed, goal_inpainting, episodes=ids)
     seeded = _takes_seeds(planner)
-    finished: dict[int, tuple[float, bool, int]] = {}
+    finished: dict[int, tuple[float, bool, int, int | None]] = {}
     start_time = time.perf_counter()
     bar = tqdm(
         total=len(ids), desc=task.name, unit="episode", file=sys.stderr, disable=not progress
@@ -284,13 +286,14 @@ def evaluate(
         bar.close()
         pool.close()
     for i in ids:
-        R, success, length = finished[i]
+        R, success, length, first_reward = finished[i]
         score = task_score(R, task.score_mode)
         run.returns.append(R)
         run.scores.append(score)
         run.normalized_scores.append(task.normalized_score(score))
         run.successes.append(success)
         run.lengths.append(length)
+        run.first_rewards.append(first_reward)
     if task.score_mode == "kitchen":
         run.has_success = True
     run.wall_seconds = time.perf_counter() - start_time
@@ -337,7 +340,7 @@ def merge_runs(parts: Sequence[EvalRun]) -> EvalRun:
         has_success=any(part.has_success for part in parts),
         wall_seconds=max(part.wall_seconds for part in parts),
     )
-    for name in ("returns", "scores", "normalized_scores", "successes", "lengths"):
+    for name in ("returns", "scores", "normalized_scores", "successes", "lengths", "first_rewards"):
         setattr(merged, name, [getattr(part, name)[k] for _, part, k in rows])
     for part in parts:
         merged.latencies.extend(part.latencies)
@@ -356,7 +359,7 @@ def _run_batch(
     record: int,
     goal_inpainting: bool,
     run: EvalRun,
-    finished: dict[int, tuple[float, bool, int]],
+    finished: dict[int, tuple[float, bool, int, int | None]],
     bar: tqdm,
     seeded: bool,
 ) -> list[_Trace]:
@@ -368,6 +371,7 @@ def _run_batch(
     obs = pool.reset([seed + i for i in ids])  # (E, D)
     active = np.arange(E) < k
     returns, succeeded = np.zeros(E), np.zeros(E, bool)
+    first_reward = np.zeros(E, dtype=np.int64)  # (E,) 1-based step of the first reward > 0, 0: none
     goals = None
     if goal_inpainting:
         goals = np.zeros_like(obs)  # (E, D): (goal_row, goal_col, 0, 0)
@@ -395,6 +399,9 @@ def _run_batch(
         obs, rewards, terminated, truncated, success, reported = pool.step(actions, active)
         t += 1
         returns[rows] += rewards[rows]
+        first_reward[rows] = np.where(
+            (first_reward[rows] == 0) & (rewards[rows] > 0), t, first_reward[rows]
+        )
         succeeded[rows] |= success[rows]
         run.has_success |= bool(reported[rows].any())
         for row in rows:
@@ -408,7 +415,8 @@ def _run_batch(
             R = float(returns[row])
             if task.score_mode == "kitchen":
                 succeeded[row] = R >= KITCHEN_SUBTASKS
-            finished[ids[row]] = (R, bool(succeeded[row]), t)
+            hit = int(first_reward[row]) or None
+            finished[ids[row]] = (R, bool(succeeded[row]), t, hit)
             bar.update(1)
     return list(traces.values())
 
@@ -427,7 +435,10 @@ def _snapshot(t: int, result: Any, j: int, unnormalize: Any) -> PlanSnapshot:
 
 
 def _recording(
-    trace: _Trace, task: TaskInfo, planner: Any, finished: dict[int, tuple[float, bool, int]]
+    trace: _Trace,
+    task: TaskInfo,
+    planner: Any,
+    finished: dict[int, tuple[float, bool, int, int | None]],
 ) -> Recording:
     R = finished[trace.episode][0]
     return Recording(

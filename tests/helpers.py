@@ -41,3 +41,38 @@ def join_env(rank: int, world: int, port: int) -> None:
         MASTER_ADDR="127.0.0.1",
         MASTER_PORT=str(port),
     )
+
+
+def tiny_models(*, random_weights: bool = False):
+    """Untrained RunModels of the `tiny` preset for maze2d-umaze (obs_dim 4, act_dim 2, H = 8).
+
+    random_weights: draw every weight from N(0, 0.2^2), the zero-initialised output layers too,
+    so that every part of a plan depends on the network (for comparing code paths).
+    """
+    import numpy as np
+    import torch
+
+    from ctp.data.normalize import MinMaxNormalizer
+    from ctp.models import (
+        Normalizers,
+        RunModels,
+        build_critic,
+        build_inverse_dynamics,
+        build_student,
+        build_teacher,
+    )
+
+    torch.manual_seed(0)
+    cfg = preset("tiny", "maze2d-umaze-v1")
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, horizon=8))
+    teacher = build_teacher(cfg, 4)
+    parts = [teacher, build_student(cfg, 4, teacher), build_inverse_dynamics(cfg, 4, 2)]
+    parts.append(build_critic(cfg, 4))
+    if random_weights:
+        with torch.no_grad():
+            for module in parts:
+                for p in module.parameters():
+                    p.copy_(0.2 * torch.randn_like(p))
+    states = MinMaxNormalizer(np.array([0.3, 0.3, -5.0, -5.0]), np.array([3.3, 3.3, 5.0, 5.0]))
+    actions = MinMaxNormalizer(-np.ones(2), np.ones(2))
+    return RunModels(cfg, 4, 2, Normalizers(states, actions, 0.0, 1.0), *(m.eval() for m in parts))

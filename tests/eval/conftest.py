@@ -14,6 +14,7 @@ from gymnasium import spaces
 
 from ctp.envs.registry import TaskInfo
 from ctp.planning.planner import PlanResult
+from helpers import tiny_models as build_tiny_models
 
 
 class _Identity:
@@ -161,40 +162,9 @@ def short_umaze(install_task):
     return install_task(replace(get_task("maze2d-umaze-v1"), max_episode_steps=20))
 
 
-def make_tiny_models():
-    """Untrained RunModels of the `tiny` preset for maze2d-umaze (obs_dim 4, act_dim 2)."""
-    from ctp.config import preset
-    from ctp.data.normalize import MinMaxNormalizer
-    from ctp.models import (
-        Normalizers,
-        RunModels,
-        build_critic,
-        build_inverse_dynamics,
-        build_student,
-        build_teacher,
-    )
-
-    torch.manual_seed(0)
-    cfg = preset("tiny", "maze2d-umaze-v1")
-    cfg = replace(cfg, data=replace(cfg.data, horizon=8))
-    states = MinMaxNormalizer(np.array([0.3, 0.3, -5.0, -5.0]), np.array([3.3, 3.3, 5.0, 5.0]))
-    actions = MinMaxNormalizer(-np.ones(2), np.ones(2))
-    teacher = build_teacher(cfg, 4).eval()
-    return RunModels(
-        config=cfg,
-        obs_dim=4,
-        act_dim=2,
-        normalizers=Normalizers(states, actions, 0.0, 1.0),
-        teacher=teacher,
-        student=build_student(cfg, 4, teacher).eval(),
-        inverse_dynamics=build_inverse_dynamics(cfg, 4, 2).eval(),
-        critic=build_critic(cfg, 4).eval(),
-    )
-
-
 @pytest.fixture(scope="session")
 def tiny_models():
-    return make_tiny_models()
+    return build_tiny_models()
 
 
 @pytest.fixture

@@ -15,18 +15,13 @@ import pytest
 import torch
 
 from ctp.config import preset
-from ctp.data.normalize import MinMaxNormalizer
 from ctp.models import (
-    Normalizers,
     RunModels,
-    build_critic,
-    build_inverse_dynamics,
-    build_student,
-    build_teacher,
 )
 from ctp.planning.planner import Planner
 from ctp.training.batches import Batch
 from ctp.training.stages import StudentStage, TeacherStage
+from helpers import tiny_models
 
 OBS = np.array([[1.0, 1.0, 0.0, 0.0], [3.0, 1.0, 0.1, -0.1], [3.0, 3.0, 0.0, 0.0]], np.float32)
 GOALS = np.array([[1.0, 1.0, 0.0, 0.0]] * 3, np.float32)
@@ -43,19 +38,7 @@ def eager_compile(monkeypatch):
 @pytest.fixture(scope="module")
 def models() -> RunModels:
     """Tiny maze2d models with every weight random (the zero-initialised output layers too)."""
-    cfg = preset("tiny", "maze2d-umaze-v1")
-    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, horizon=8))
-    torch.manual_seed(0)
-    teacher = build_teacher(cfg, 4)
-    parts = [teacher, build_student(cfg, 4, teacher), build_inverse_dynamics(cfg, 4, 2)]
-    parts.append(build_critic(cfg, 4))
-    with torch.no_grad():
-        for module in parts:
-            for p in module.parameters():
-                p.copy_(0.2 * torch.randn_like(p))
-    states = MinMaxNormalizer(np.array([0.3, 0.3, -5.0, -5.0]), np.array([3.3, 3.3, 5.0, 5.0]))
-    actions = MinMaxNormalizer(-np.ones(2), np.ones(2))
-    return RunModels(cfg, 4, 2, Normalizers(states, actions, 0.0, 1.0), *(m.eval() for m in parts))
+    return tiny_models(random_weights=True)
 
 
 def _decisions(planner: Planner, goals: bool = False) -> list:

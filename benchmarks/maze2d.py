@@ -187,6 +187,8 @@ def write_report() -> None:
             f"{p['CTP'][0]} ± {p['CTP'][1]} | {p['Diffuser'][0]} ± {p['Diffuser'][1]} | "
             f"{p['RACTD'][0]} ± {p['RACTD'][1]} |"
         )
+    lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
+    lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]
     lines += [
         "| maze | sampler | steps | NFE | episodes | normalized score | DV accounting | success | decision ms (E envs) | wall min | commit | date |",
@@ -225,6 +227,40 @@ def write_report() -> None:
     lines += ["", "![score](maze2d-score.png)", "", "![latency](maze2d-latency.png)", ""]
     _write(RESULTS / "maze2d.md", "\n".join(lines))
     _plots(all_results, races)
+
+
+def _budget(stage: dict) -> str:
+    return f"{stage['steps']:,} x {stage['batch_size']} @ {stage['lr']:g}"
+
+
+def _training_table(env_ids: list[str]) -> list[str]:
+    """Steps x batch @ learning rate per stage, width, depth, H and M: each checkpoint's
+    config.json next to the `paper` preset of the same task."""
+    from ctp.config import preset
+
+    lines = [
+        "| maze | settings | width / depth | H / M | teacher | student | inverse dynamics | critic | trained |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for env_id in env_ids:
+        path = CHECKPOINTS / env_id / "config.json"
+        if not path.is_file():
+            continue
+        meta = json.loads(path.read_text())
+        paper = json.loads(preset("paper", env_id).to_json())
+        for name, cfg, when in (
+            (f"`{meta['config']['preset']}` preset", meta["config"], meta["created"]),
+            ("paper", paper, None),
+        ):
+            t, m, d = cfg["train"], cfg["model"], cfg["data"]
+            trained = "-" if when is None else f"{when['device']}, {when['date'][:10]}"
+            lines.append(
+                f"| {env_id} | {name} | {m['d_model']} / {m['depth']} | "
+                f"{d['horizon']} / {d['stride']} | {_budget(t['teacher'])} | "
+                f"{_budget(t['student'])} | {_budget(t['inverse_dynamics'])} | "
+                f"{_budget(t['critic'])} | {trained} |"
+            )
+    return lines
 
 
 def _verdict(ok: bool, miss: float, unit: str = "") -> str:

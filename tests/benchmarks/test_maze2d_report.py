@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from ctp.config import preset
+
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "maze2d.py"
 
 
@@ -18,6 +20,7 @@ def bench(tmp_path, monkeypatch):
     spec.loader.exec_module(module)
     monkeypatch.setattr(module, "RESULTS", tmp_path)
     monkeypatch.setattr(module, "OUT", tmp_path / "maze2d")
+    monkeypatch.setattr(module, "CHECKPOINTS", tmp_path / "checkpoints")
     (tmp_path / "maze2d").mkdir()
     return module
 
@@ -64,6 +67,11 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     _put(bench, "maze2d-umaze-v1-diffusion-20", _evaluation("diffusion", 20, 110.0, 30, 5000.0))
     _put(bench, "maze2d-large-v1-ctm-1", _evaluation("ctm", 1, 130.0, 150, 3000.0))
     _put(bench, "maze2d-umaze-v1-latency", _race(ctp_ms=16.0, d20_ms=320.0, c=0.0))
+    run_dir = bench.CHECKPOINTS / "maze2d-umaze-v1"
+    run_dir.mkdir(parents=True)
+    config = json.loads(preset("tiny", "maze2d-umaze-v1").to_json())
+    created = {"device": "CPU", "date": "2026-12-12T00:00:00+00:00"}
+    (run_dir / "config.json").write_text(json.dumps({"config": config, "created": created}))
     sharded = _evaluation("ctm", 1, 100.0, 150, 420.0) | {"processes": 2}
     sharded["episode_scores"][:3] = [0.0, 0.0, 0.0]
     _put(bench, "maze2d-umaze-v1-ctm-1-procs2", sharded)
@@ -85,6 +93,9 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert "latency ratio 20.0x (target >= 30x and >= 90 % of 39.0x: missed by 15.1x)" in md
     assert "CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms)" in md
     assert (bench.RESULTS / "maze2d-score.png").stat().st_size > 0
+    assert "| maze2d-umaze-v1 | `tiny` preset | 32 / 1 | 32 / 15 | 12 x 8 @ 0.001 |" in md
+    assert "| maze2d-umaze-v1 | paper | 256 / 2 | 32 / 15 | 1,000,000 x 128 @ 0.0002 |" in md
+    assert "| maze2d-large-v1 | paper |" not in md  # no checkpoint folder, no training rows
     assert (bench.RESULTS / "maze2d-latency.png").stat().st_size > 0
 
 

@@ -56,6 +56,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ctp.data.episodes import OfflineDataset
+from ctp.envs.grid import GridRows
 from ctp.envs.registry import TaskInfo, adapted_dataset, dataset_source, minari_layout
 from ctp.errors import CTPError
 
@@ -106,15 +107,12 @@ MAZES: dict[str, tuple[tuple[str, ...], str, int]] = {
 
 
 @dataclass(frozen=True)
-class AntMazeLayout:
+class AntMazeLayout(GridRows):
     """A D4RL ant maze map.
 
     rows: one string per row i (top to bottom as D4RL writes it), "#" wall, "." free, "r" the
     reset cell, "g" the goal cell; rows[i][j] is cell (i, j).
     """
-
-    name: str
-    rows: tuple[str, ...]
 
     def __post_init__(self) -> None:
         cells = "".join(self.rows)
@@ -122,21 +120,6 @@ class AntMazeLayout:
             raise CTPError(f"ant maze {self.name!r}: rows must be equal-length strings of '#.rg'")
         if cells.count("r") != 1 or cells.count("g") != 1:
             raise CTPError(f"ant maze {self.name!r}: needs exactly one 'r' and one 'g' cell")
-
-    @property
-    def height(self) -> int:
-        """H, the number of rows."""
-        return len(self.rows)
-
-    @property
-    def width(self) -> int:
-        """W, the number of columns."""
-        return len(self.rows[0])
-
-    @property
-    def walls(self) -> np.ndarray:
-        """(H, W) bool, True at wall cells."""
-        return np.array([[c == "#" for c in row] for row in self.rows], dtype=bool)
 
     def _find(self, mark: str) -> tuple[int, int]:
         for i, row in enumerate(self.rows):

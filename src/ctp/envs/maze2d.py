@@ -34,6 +34,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ctp.data.episodes import Episode, OfflineDataset
+from ctp.envs.grid import GridRows
 from ctp.envs.registry import TaskInfo, adapted_dataset, dataset_source, minari_layout
 from ctp.errors import CTPError
 
@@ -53,14 +54,11 @@ MAX_SPEED = 5.0  # |qvel| clipped to this before every step, per coordinate (D4R
 
 
 @dataclass(frozen=True)
-class MazeLayout:
+class MazeLayout(GridRows):
     """A maze grid parsed from a D4RL maze string.
 
     rows: one string per maze row, "#" wall, "O" empty, "G" the goal cell.
     """
-
-    name: str
-    rows: tuple[str, ...]
 
     @classmethod
     def from_d4rl(cls, name: str, spec: str) -> MazeLayout:
@@ -71,21 +69,6 @@ class MazeLayout:
         if "".join(rows).count("G") != 1:
             raise CTPError(f"maze {name!r}: needs exactly one goal cell 'G'")
         return cls(name, rows)
-
-    @property
-    def height(self) -> int:
-        """H, the number of rows."""
-        return len(self.rows)
-
-    @property
-    def width(self) -> int:
-        """W, the number of columns."""
-        return len(self.rows[0])
-
-    @property
-    def walls(self) -> np.ndarray:
-        """(H, W) bool, True at wall cells; walls[i, j] is row i, column j."""
-        return np.array([[c == "#" for c in row] for row in self.rows], dtype=bool)
 
     @property
     def goal_cell(self) -> tuple[int, int]:

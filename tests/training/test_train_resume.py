@@ -44,6 +44,8 @@ def test_run_folder_rebuilds_itself(tmp_path, umaze_dataset):
     assert all(getattr(models, s) is not None for s in STAGES)
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert {x["stage"] for x in lines} == set(STAGES)
+    teacher = [x["seconds"] for x in lines if x["stage"] == "teacher"]
+    assert teacher == sorted(teacher) and teacher[0] > 0  # wall-clock seconds of the stage so far
 
 
 def test_sigkill_then_resume_reaches_the_same_weights(tmp_path, umaze_dataset):

@@ -59,7 +59,8 @@ def run_stage(
         stage.load_state_dict(state["stage"])
         start = int(state["step"])
     end = total_steps if stop_after is None else min(total_steps, start + stop_after)
-    deadline = None if time_limit_s is None else time.monotonic() + time_limit_s
+    began = time.monotonic()
+    deadline = None if time_limit_s is None else began + time_limit_s
 
     def checkpoint(step: int) -> None:
         state = {"step": step, "stage": stage.state_dict()}  # every rank: gathers RNG states
@@ -90,7 +91,9 @@ def run_stage(
                 )
             done = step + 1
             if log is not None and (done % log_every == 0 or done == end or out_of_time):
-                log.write(json.dumps({"stage": stage.name, "step": done, **metrics}) + "\n")
+                seconds = round(time.monotonic() - began, 3)  # since this call began
+                line = {"stage": stage.name, "step": done, **metrics, "seconds": seconds}
+                log.write(json.dumps(line) + "\n")
                 log.flush()
                 bar.set_postfix(loss=f"{metrics.get('loss', next(iter(metrics.values()))):.4g}")
             bar.update(1)

@@ -142,10 +142,12 @@ def _fmt(score: dict) -> str:
     return f"{score['mean']:.1f} ± {score['stderr']:.1f}"
 
 
-def _cell(by: dict, key: tuple) -> str:
+def _cell(by: dict, key: tuple, score: str = "normalized_score") -> str:
     if key not in by:
         return "not run"
-    return _fmt(by[key]["normalized_score"]) + f" (n={by[key]['episodes']})"
+    if score not in by[key]:
+        return "not recorded"
+    return _fmt(by[key][score]) + f" (n={by[key]['episodes']})"
 
 
 def collect() -> tuple[dict, dict]:
@@ -176,17 +178,25 @@ def write_report() -> None:
         "`maze2d.json`: command, git commit, machine, date). The paper's numbers are references,",
         "copied from its Maze2D table, in their own columns; they are not outputs of this code.",
         "",
-        "| maze | CTP 1 step (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
-        "|---|---|---|---|---|---|---|",
+        "| maze | CTP 1 step (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | CTP 1 step, DV accounting (ours) | paper CTP | paper Diffuser | paper RACTD |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for env_id, results in all_results.items():
         by = {(r["sampler"], r["steps"]): r for r in results}
         p = PAPER[env_id]
         lines.append(
             f"| {env_id} | {_cell(by, ('ctm', 1))} | {_cell(by, ('ctm', 2))} | {_cell(by, ('diffusion', 20))} | "
-            f"{p['CTP'][0]} ± {p['CTP'][1]} | {p['Diffuser'][0]} ± {p['Diffuser'][1]} | "
+            f"{_cell(by, ('ctm', 1), 'normalized_score_latched')} | {p['CTP'][0]} ± {p['CTP'][1]} | {p['Diffuser'][0]} ± {p['Diffuser'][1]} | "
             f"{p['RACTD'][0]} ± {p['RACTD'][1]} |"
         )
+    lines += [
+        "",
+        "Our scores are D4RL's (the sum of the sparse rewards: only steps within 0.5 of the goal",
+        'count), as Diffuser\'s are. "DV accounting" scores the same episodes by counting every',
+        "step from the first goal hit on (the convention of DV's evaluation code); the paper does",
+        "not say which one its table uses. A planner that reaches the goal and then drifts off it",
+        "scores low on the first and high on the second.",
+    ]
     lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
     lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]

@@ -65,7 +65,9 @@ def _put(bench, name: str, obj: dict) -> None:
 def test_report_reads_every_file_and_states_each_miss(bench):
     _put(bench, "maze2d-umaze-v1-ctm-1", _evaluation("ctm", 1, 100.0, 150, 900.0))
     _put(bench, "maze2d-umaze-v1-diffusion-20", _evaluation("diffusion", 20, 110.0, 30, 5000.0))
-    _put(bench, "maze2d-large-v1-ctm-1", _evaluation("ctm", 1, 130.0, 150, 3000.0))
+    large = _evaluation("ctm", 1, 130.0, 150, 3000.0)
+    large["normalized_score_latched"] = {"mean": 140.0, "stderr": 3.0}
+    _put(bench, "maze2d-large-v1-ctm-1", large)
     _put(bench, "maze2d-umaze-v1-latency", _race(ctp_ms=16.0, d20_ms=320.0, c=0.0))
     run_dir = bench.CHECKPOINTS / "maze2d-umaze-v1"
     run_dir.mkdir(parents=True)
@@ -81,7 +83,10 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     report = json.loads((bench.RESULTS / "maze2d.json").read_text())
     assert list(report["evaluations"]) == ["maze2d-umaze-v1", "maze2d-large-v1"]
     assert [r["steps"] for r in report["evaluations"]["maze2d-umaze-v1"]] == [1, 20]
-    assert "| maze2d-large-v1 | 130.0 ± 2.0 (n=150) | not run | not run | 216.7 ± 3.4" in md
+    assert (
+        "| maze2d-large-v1 | 130.0 ± 2.0 (n=150) | not run | not run | 140.0 ± 3.0 (n=150) | 216.7"
+        in md
+    )
     assert "CTP-1 100.0 (n=150) vs paper Diffuser 113.9: missed by 13.9" in md
     assert "CTP-1 130.0 (n=150) vs paper Diffuser 123.0: met" in md
     assert "CTP-1 100.0 vs our diffusion-20 110.0: missed by 10.0" in md

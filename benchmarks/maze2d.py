@@ -201,7 +201,7 @@ def write_report() -> None:
     lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]
     lines += [
-        "| maze | sampler | steps | NFE | episodes | normalized score | DV accounting | success | decision ms (E envs) | wall min | commit | date |",
+        "| maze | sampler | steps | NFE | episodes | normalized score | DV accounting | success | decision ms (E envs x processes) | wall min | commit | date |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id, results in all_results.items():
@@ -213,7 +213,7 @@ def write_report() -> None:
                 f"| {env_id} | {r['sampler']} | {r['steps']} | {r['nfe_per_decision']} | "
                 f"{r['episodes']} | {_fmt(r['normalized_score'])} | {latched} | "
                 f"{r['success_rate']:.2f} | "
-                f"{r['latency_ms']['median']:.1f} ({r['num_envs']}) | "
+                f"{r['latency_ms']['median']:.1f} ({r['num_envs']} x {r.get('processes', 1)}) | "
                 f"{r['wall_seconds'] / 60:.1f} | {r['git_commit'][:7]} | {r['date'][:10]} |"
             )
     lines += [

@@ -92,9 +92,10 @@ def results_dict(
 
     `episode_returns` are the raw summed rewards R; `episode_scores` the D4RL normalised scores
     of task_score(R), whose mean ± s.e. is `normalized_score`. Maze2D results also carry
-    `normalized_score_latched`, the same episodes under DV's accounting (`latched_return`). `success_rate` is None when the
-    environment reports no success signal (locomotion). `decisions` counts planner calls (one
-    call plans for every active environment at once); `latency_ms` summarises those calls.
+    `normalized_score_latched`, the same episodes under DV's accounting (`latched_return`).
+    `success_rate` is None when the environment reports no success signal (locomotion).
+    `decisions` counts planner calls (one call plans for every active environment at once);
+    `latency_ms` summarises those calls.
     Keys of `extra` are added last and win over the computed ones.
     """
     results: dict[str, Any] = {

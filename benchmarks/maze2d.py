@@ -291,10 +291,13 @@ def _targets(all_results: dict, races: dict) -> list[str]:
             f"{_verdict(ours >= diffuser, diffuser - ours)}"
         )
         if ("diffusion", 20) in by:
-            d20 = by[("diffusion", 20)]["normalized_score"]["mean"]
+            d20 = by[("diffusion", 20)]
+            n, d20_mean = d20["episodes"], d20["normalized_score"]["mean"]
+            same = float(np.mean(ctp["episode_scores"][:n]))  # episode i starts from seed + i
             out.append(
-                f"- {env_id}: CTP-1 {ours:.1f} vs our diffusion-20 {d20:.1f}: "
-                f"{_verdict(ours >= d20, d20 - ours)}"
+                f"- {env_id}: CTP-1 {ours:.1f} vs our diffusion-20 {d20_mean:.1f} (n={n}); on "
+                f"the same {n} episodes CTP-1 scores {same:.1f}: "
+                f"{_verdict(same >= d20_mean, d20_mean - same)}"
             )
         else:
             out.append(

@@ -89,7 +89,8 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     )
     assert "CTP-1 100.0 (n=150) vs paper Diffuser 113.9: missed by 13.9" in md
     assert "CTP-1 130.0 (n=150) vs paper Diffuser 123.0: met" in md
-    assert "CTP-1 100.0 vs our diffusion-20 110.0: missed by 10.0" in md
+    assert "CTP-1 100.0 vs our diffusion-20 110.0 (n=30); on the same 30 episodes CTP-1" in md
+    assert "episodes CTP-1 scores 100.0: missed by 10.0" in md
     assert "evaluation 15.0 min with 1 process(es) on CPU, 16 envs" in md
     assert "(target <= 10 min: missed by 5.0 min)" in md
     assert "7.0 min with 2 process(es)" in md

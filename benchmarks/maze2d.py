@@ -205,7 +205,7 @@ def write_report() -> None:
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id, results in all_results.items():
-        for r in results:
+        for r in [*results, *_timing_runs(env_id)]:
             latched = (
                 _fmt(r["normalized_score_latched"]) if "normalized_score_latched" in r else "-"
             )
@@ -317,14 +317,17 @@ def _targets(all_results: dict, races: dict) -> list[str]:
     return out
 
 
+def _timing_runs(env_id: str) -> list[dict]:
+    """Re-runs of the CTP-1 evaluation under torchrun: results/maze2d/<env>-ctm-1-procs<K>.json."""
+    return [json.loads(p.read_text()) for p in sorted(OUT.glob(f"{env_id}-ctm-1-procs*.json"))]
+
+
 def _eval_time_targets(env_id: str, ctp: dict) -> list[str]:
     """The 150-episode U-Maze wall-clock target, for the benchmark's own CTP-1 evaluation and
     for every timing run beside it (`ctp evaluate` under torchrun, written to
     results/maze2d/<env>-ctm-1-procs<K>.json), each compared episode by episode with the first."""
     out = []
-    runs = [ctp] + [
-        json.loads(p.read_text()) for p in sorted(OUT.glob(f"{env_id}-ctm-1-procs*.json"))
-    ]
+    runs = [ctp, *_timing_runs(env_id)]
     for r in runs:
         if r["episodes"] < 150:
             continue

@@ -66,6 +66,8 @@ class Train:
         "critic",
     )
     """Stages to train, in the paper's order."""
+    paths: Literal["episodes", "goal_arrivals"] | None = None
+    """Training paths (default: the preset's); goal_arrivals is DV's Maze2D cut, critic r - 1, gamma 1."""
     device: str = "auto"
     """auto, cpu or cuda[:i]."""
     seed: int = 0
@@ -182,10 +184,12 @@ def _envs(cmd: Envs) -> None:
 
 
 def _train(cmd: Train) -> None:
-    from ctp.config import preset
+    from ctp.config import preset, with_paths
     from ctp.training.train import train
 
     cfg = preset(cmd.preset, cmd.env_id)
+    if cmd.paths is not None:
+        cfg = with_paths(cfg, cmd.paths)
     cfg = dataclasses.replace(
         cfg, train=dataclasses.replace(cfg.train, device=cmd.device, seed=cmd.seed)
     )

@@ -38,6 +38,12 @@ class DataConfig:
     """Also inpaint the last planned state (Diffuser's Maze2D goal convention); off in the paper."""
     join_timeouts: bool = False
     """Join episodes cut by timeouts into one (Maze2D data is one continuous trajectory)."""
+    paths: Literal["episodes", "goal_arrivals"] = "episodes"
+    """Training paths: the episodes, or DV's Maze2D paths ending at each goal arrival."""
+    reward_offset: float = 0.0
+    """Added to every reward before the critic's return (DV's Maze2D: -1, with gamma 1)."""
+    max_path_length: int = 800
+    """Longest goal-arrival path kept, in steps (DV's default)."""
 
 
 @dataclass(frozen=True)
@@ -182,6 +188,23 @@ def preset(name: str, env_id: str) -> RunConfig:
     if name == "tiny":
         return _tiny(base)
     raise CTPError(f"unknown preset {name!r}; choose one of paper, cpu, demo, tiny")
+
+
+def with_paths(cfg: RunConfig, paths: Literal["episodes", "goal_arrivals"]) -> RunConfig:
+    """Train on the episodes, or on DV's Maze2D goal-arrival paths with rewards r - 1 and gamma 1.
+
+    The two come with their own critic targets: the task's discounted return of the raw rewards,
+    or DV's R_k = -(steps to the goal arrival) (docs/choices.md, "Maze2D training paths").
+    """
+    from ctp.envs.registry import get_task
+
+    if paths == "goal_arrivals":
+        data = replace(cfg.data, paths=paths, reward_offset=-1.0, gamma=1.0)
+    elif paths == "episodes":
+        data = replace(cfg.data, paths=paths, reward_offset=0.0, gamma=get_task(cfg.env_id).gamma)
+    else:
+        raise CTPError(f"unknown paths {paths!r}; choose episodes or goal_arrivals")
+    return replace(cfg, data=data)
 
 
 def _cpu(base: RunConfig) -> RunConfig:

@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ctp.errors import CTPError
+
 
 @dataclass
 class Episode:
@@ -96,3 +98,51 @@ def join_timeout_episodes(dataset: OfflineDataset) -> OfflineDataset:
             )
         )
     return OfflineDataset(joined, dataset.format, dataset.env_id, dict(dataset.metadata))
+
+
+def goal_arrival_paths(dataset: OfflineDataset, max_length: int = 800) -> OfflineDataset:
+    """Cut every episode into paths that end where the agent arrives at the goal.
+
+    DiffusionVeteran's Maze2D data (cleandiffuser `D4RLMaze2DSeqDataset`): a path is a run of
+    steps with reward 0 together with the first rewarded step after it, the arrival; the other
+    rewarded steps of the visit and the steps after the episode's last arrival are dropped, and a
+    path keeps only its last `max_length` steps. Windows clip at a path's last row, so every
+    window that runs past an arrival stays at the goal, and with rewards r - 1 and gamma 1 the
+    return is R_k = -(steps from k to the arrival). Each path ends with `terminals` set.
+
+    Raises:
+        CTPError: when no step has reward 1, since then no path would remain.
+    """
+    if max_length < 2:
+        raise CTPError(f"max_length of a goal-arrival path must be >= 2, got {max_length}")
+    paths = []
+    for episode in dataset.episodes:
+        hit = episode.rewards >= 1.0  # (T,)
+        after_hit = np.concatenate([[False], hit[:-1]])  # (T,) the step before was rewarded
+        arrivals = np.flatnonzero(hit & ~after_hit)  # first rewarded step of each visit
+        leaves = np.flatnonzero(~hit & after_hit)  # first unrewarded step after each visit
+        for end in arrivals.tolist():
+            previous = np.searchsorted(leaves, end) - 1  # the last visit's leave before `end`
+            start = int(leaves[previous]) if previous >= 0 else 0
+            start = max(start, end - max_length + 1)
+            if end == start:
+                continue  # a visit at the episode's first step: no path leads to it
+            rows = slice(start, int(end) + 1)
+            terminals = np.zeros(end + 1 - start, dtype=bool)
+            terminals[-1] = True
+            paths.append(
+                Episode(
+                    observations=episode.observations[rows],
+                    actions=episode.actions[rows],
+                    rewards=episode.rewards[rows],
+                    terminals=terminals,
+                    timeouts=np.zeros_like(terminals),
+                    extras={k: v[rows] for k, v in episode.extras.items()},
+                )
+            )
+    if not paths:
+        raise CTPError(
+            f"no step of the {dataset.env_id or 'given'} dataset has reward 1, so it has no "
+            "goal-arrival paths; train with data.paths='episodes'"
+        )
+    return OfflineDataset(paths, dataset.format, dataset.env_id, dict(dataset.metadata))

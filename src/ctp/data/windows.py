@@ -6,7 +6,10 @@ A window starting at transition k of an episode is the state sequence
 
 together with a_k, s_{k+M} (the inverse-dynamics pair) and the discounted Monte-Carlo return
 
-    R_k = sum_{h=0}^{T-1-k} gamma^h r_{k+h}                       (to the episode's end)
+    R_k = sum_{h=0}^{T-1-k} gamma^h (r_{k+h} + b)                 (to the episode's end)
+
+where b is a reward offset (0, or DV's -1 for Maze2D goal-arrival paths, where with gamma 1 it
+makes R_k = -(steps to the goal)).
 
 Indices past the episode's last row are clipped to that row, so a window that runs off the end
 repeats the final state (the DiffusionVeteran padding convention). There is one window per
@@ -79,10 +82,16 @@ class JumpWindows:
         returns: (N,) float32, R_k per transition.
         episode_last: (N,) int64, flat row of the last step of each transition's episode.
         horizon, stride, gamma: H, M, gamma.
+        reward_offset: b, added to every reward before the returns.
     """
 
     def __init__(
-        self, dataset: OfflineDataset, horizon: int, stride: int, gamma: float = 0.99
+        self,
+        dataset: OfflineDataset,
+        horizon: int,
+        stride: int,
+        gamma: float = 0.99,
+        reward_offset: float = 0.0,
     ) -> None:
         if horizon < 1 or stride < 1:
             raise ValueError(f"horizon and stride must be >= 1, got {horizon} and {stride}")
@@ -95,7 +104,7 @@ class JumpWindows:
         self.actions = dataset.concatenated("actions").astype(np.float32, copy=False)
         lengths = np.array([len(e) for e in dataset.episodes], dtype=np.int64)
         self.episode_last = np.repeat(np.cumsum(lengths) - 1, lengths)  # (N,)
-        rewards = dataset.concatenated("rewards")
+        rewards = dataset.concatenated("rewards") + np.float32(reward_offset)
         self.returns = discounted_returns(rewards, self.episode_last, gamma)
 
     @property

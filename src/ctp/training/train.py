@@ -16,7 +16,7 @@ import torch
 
 from ctp import distributed
 from ctp.config import RunConfig
-from ctp.data.episodes import join_timeout_episodes
+from ctp.data.episodes import goal_arrival_paths, join_timeout_episodes
 from ctp.data.loading import check_dims, load_dataset
 from ctp.data.normalize import GaussianNormalizer, MinMaxNormalizer
 from ctp.data.windows import JumpWindows
@@ -138,7 +138,11 @@ def train(
     check_dims(dataset, task.name, obs_dim=task.obs_dim, act_dim=task.act_dim)
     if cfg.data.join_timeouts:
         dataset = join_timeout_episodes(dataset)
-    windows = JumpWindows(dataset, cfg.data.horizon, cfg.data.stride, cfg.data.gamma)
+    if cfg.data.paths == "goal_arrivals":
+        dataset = goal_arrival_paths(dataset, cfg.data.max_path_length)
+    windows = JumpWindows(
+        dataset, cfg.data.horizon, cfg.data.stride, cfg.data.gamma, cfg.data.reward_offset
+    )
     obs_dim, act_dim = dataset.obs_dim, dataset.act_dim
 
     device, created = distributed.setup(resolve_device(cfg.train.device))

@@ -8,9 +8,12 @@ benchmarks/results/maze2d.json, maze2d.md and the two figures. Each evaluation a
 race is its own file under benchmarks/results/maze2d/, and the report is rebuilt from those files:
 every step skips what is already there, so the command can be re-run (also across sessions)
 until everything is, and processes that run different mazes or `--evals` side by side do not
-overwrite each other's results.
+overwrite each other's results. `--paths goal_arrivals` trains and evaluates a second set of
+checkpoints on DV's goal-arrival paths (docs/choices.md); its files carry the suffix
+`-goal_arrivals` and its rows are labelled so.
 
     python benchmarks/maze2d.py --mazes umaze --preset cpu
+    python benchmarks/maze2d.py --mazes medium --paths goal_arrivals --evals ctm-1
     python benchmarks/maze2d.py --mazes medium --evals ctm-1 ctm-2
     python benchmarks/maze2d.py --report-only
 """
@@ -37,6 +40,20 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 }
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
+RUNS = {"episodes": "", "goal_arrivals": "-goal_arrivals"}  # training paths -> run-name suffix
+
+
+def run_name(env_id: str, paths: str) -> str:
+    """The checkpoint folder and result-file prefix of one maze trained on one kind of paths."""
+    return env_id + RUNS[paths]
+
+
+def _env(name: str) -> str:
+    return next(e for e in MAZES.values() if name.startswith(e))
+
+
+def _label(name: str) -> str:
+    return _env(name) + (", goal-arrival paths" if name != _env(name) else "")
 
 
 def _split(name: str) -> tuple[str, int]:
@@ -61,7 +78,7 @@ def _write(path: Path, text: str) -> None:
 
 
 def run_maze(env_id: str, args) -> None:
-    from ctp.config import preset
+    from ctp.config import preset, with_paths
     from ctp.datagen.maze2d import generate_maze2d
     from ctp.eval.workflow import evaluate_run
     from ctp.training.train import train
@@ -69,21 +86,22 @@ def run_maze(env_id: str, args) -> None:
     dataset = args.data_dir / f"{env_id}.hdf5"
     if not dataset.is_file():
         generate_maze2d(env_id, dataset, seed=0, progress=True)
-    run_dir = CHECKPOINTS / env_id
-    train(preset(args.preset, env_id), dataset, run_dir, progress=True)
+    name = run_name(env_id, args.paths)
+    run_dir = CHECKPOINTS / name
+    train(with_paths(preset(args.preset, env_id), args.paths), dataset, run_dir, progress=True)
     OUT.mkdir(parents=True, exist_ok=True)
-    race = OUT / f"{env_id}-latency.json"
+    race = OUT / f"{name}-latency.json"
     if args.latency and (args.rerun_latency or not race.is_file()):
-        _write(race, json.dumps(latency_race(env_id, args), indent=2))
+        _write(race, json.dumps(latency_race(env_id, run_dir, args), indent=2))
     write_report()
-    for name in args.evals:
-        sampler, steps = _split(name)
-        out = OUT / f"{env_id}-{name}.json"
+    for evaluation in args.evals:
+        sampler, steps = _split(evaluation)
+        out = OUT / f"{name}-{evaluation}.json"
         if out.is_file():
             continue
         r, _, png = evaluate_run(
             run_dir,
-            episodes=_episodes(name, args),
+            episodes=_episodes(evaluation, args),
             sampler=sampler,
             steps=steps,
             num_envs=args.envs,
@@ -92,13 +110,13 @@ def run_maze(env_id: str, args) -> None:
             out=out,
             plot=True,
         )
-        if png is not None and name == "ctm-1":
-            shutil.copy(png, RESULTS / f"{env_id}-ctp-1.png")
+        if png is not None and evaluation == "ctm-1":
+            shutil.copy(png, RESULTS / f"{name}-ctp-1.png")
         write_report()
-        print(f"{env_id} {name}: {r['normalized_score']}", flush=True)
+        print(f"{name} {evaluation}: {r['normalized_score']}", flush=True)
 
 
-def latency_race(env_id: str, args) -> dict:
+def latency_race(env_id: str, run_dir: Path, args) -> dict:
     """One decision, 1 environment x 50 candidates: CTP (1, 2 steps) vs diffusion (every K),
     with --latency-threads torch threads (the provenance's device names how many)."""
     from ctp.eval.latency import component_costs, measure_latency
@@ -109,7 +127,7 @@ def latency_race(env_id: str, args) -> dict:
     threads = torch.get_num_threads()
     torch.set_num_threads(args.latency_threads or threads)
     try:
-        models = load_run(CHECKPOINTS / env_id, device=args.device)
+        models = load_run(run_dir, device=args.device)
         obs = _make(env_id).reset(seed=0)[0][None].astype(np.float32)  # (1, obs_dim)
         rows = {}
         for name in PLAN:
@@ -151,16 +169,19 @@ def _cell(by: dict, key: tuple, score: str = "normalized_score") -> str:
 
 
 def collect() -> tuple[dict, dict]:
-    """Every evaluation and latency race on disk: ({env: [results in PLAN order]}, {env: race})."""
+    """Every evaluation and latency race on disk, keyed by run name (`run_name`):
+    ({run: [results in PLAN order]}, {run: race})."""
     evaluations, races = {}, {}
-    for env_id in MAZES.values():
-        rows = [OUT / f"{env_id}-{name}.json" for name in PLAN]
-        rows = [json.loads(path.read_text()) for path in rows if path.is_file()]
-        if rows:
-            evaluations[env_id] = rows
-        race = OUT / f"{env_id}-latency.json"
-        if race.is_file():
-            races[env_id] = json.loads(race.read_text())
+    for paths in RUNS:
+        for env_id in MAZES.values():
+            name = run_name(env_id, paths)
+            rows = [OUT / f"{name}-{evaluation}.json" for evaluation in PLAN]
+            rows = [json.loads(path.read_text()) for path in rows if path.is_file()]
+            if rows:
+                evaluations[name] = rows
+            race = OUT / f"{name}-latency.json"
+            if race.is_file():
+                races[name] = json.loads(race.read_text())
     return evaluations, races
 
 
@@ -181,11 +202,11 @@ def write_report() -> None:
         "| maze | CTP 1 step (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | CTP 1 step, DV accounting (ours) | paper CTP | paper Diffuser | paper RACTD |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for env_id, results in all_results.items():
+    for name, results in all_results.items():
         by = {(r["sampler"], r["steps"]): r for r in results}
-        p = PAPER[env_id]
+        p = PAPER[_env(name)]
         lines.append(
-            f"| {env_id} | {_cell(by, ('ctm', 1))} | {_cell(by, ('ctm', 2))} | {_cell(by, ('diffusion', 20))} | "
+            f"| {_label(name)} | {_cell(by, ('ctm', 1))} | {_cell(by, ('ctm', 2))} | {_cell(by, ('diffusion', 20))} | "
             f"{_cell(by, ('ctm', 1), 'normalized_score_latched')} | {p['CTP'][0]} ± {p['CTP'][1]} | {p['Diffuser'][0]} ± {p['Diffuser'][1]} | "
             f"{p['RACTD'][0]} ± {p['RACTD'][1]} |"
         )
@@ -195,7 +216,11 @@ def write_report() -> None:
         'count), as Diffuser\'s are. "DV accounting" scores the same episodes by counting every',
         "step from the first goal hit on (the convention of DV's evaluation code); the paper does",
         "not say which one its table uses. A planner that reaches the goal and then drifts off it",
-        "scores low on the first and high on the second.",
+        'scores low on the first and high on the second. Rows marked "goal-arrival paths" are',
+        "checkpoints trained on DV's Maze2D paths, which end where the agent arrives at the goal,",
+        "with the critic fitted to -(steps to the goal) (docs/choices.md); the others are trained",
+        "on the dataset as one continuous trajectory with the critic fitted to the discounted sum",
+        "of the sparse rewards.",
     ]
     lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
     lines += _training_table(list(all_results))
@@ -204,13 +229,13 @@ def write_report() -> None:
         "| maze | sampler | steps | NFE | episodes | normalized score | DV accounting | success | decision ms (E envs x processes) | wall min | commit | date |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for env_id, results in all_results.items():
-        for r in [*results, *_timing_runs(env_id)]:
+    for name, results in all_results.items():
+        for r in [*results, *_timing_runs(name)]:
             latched = (
                 _fmt(r["normalized_score_latched"]) if "normalized_score_latched" in r else "-"
             )
             lines.append(
-                f"| {env_id} | {r['sampler']} | {r['steps']} | {r['nfe_per_decision']} | "
+                f"| {_label(name)} | {r['sampler']} | {r['steps']} | {r['nfe_per_decision']} | "
                 f"{r['episodes']} | {_fmt(r['normalized_score'])} | {latched} | "
                 f"{r['success_rate']:.2f} | "
                 f"{r['latency_ms']['median']:.1f} ({r['num_envs']} x {r.get('processes', 1)}) | "
@@ -224,10 +249,10 @@ def write_report() -> None:
         "computed from the same episodes, for comparison with papers that score that way.",
     ]
     lines += ["", "## Latency, 1 environment x 50 candidates", ""]
-    for env_id, race in races.items():
+    for name, race in races.items():
         lat = race["latency_ms"]
         lines.append(
-            f"- {env_id}: CTP-1 {lat['ctm-1']['median_ms']:.1f} ms, diffusion-20 "
+            f"- {_label(name)}: CTP-1 {lat['ctm-1']['median_ms']:.1f} ms, diffusion-20 "
             f"{lat['diffusion-20']['median_ms']:.1f} ms, ratio {race['ratio_20_over_1']:.1f}x "
             f"(ceiling (39 + c) / (1 + c) = {race['ratio_ceiling']:.1f}x with c = {race['c']:.3f}); "
             f"{race['device']}, commit {race['git_commit'][:7]}, {race['date']}"
@@ -252,20 +277,20 @@ def _training_table(env_ids: list[str]) -> list[str]:
         "| maze | settings | width / depth | H / M | teacher | student | inverse dynamics | critic | trained |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for env_id in env_ids:
-        path = CHECKPOINTS / env_id / "config.json"
+    for name in env_ids:
+        path = CHECKPOINTS / name / "config.json"
         if not path.is_file():
             continue
         meta = json.loads(path.read_text())
-        paper = json.loads(preset("paper", env_id).to_json())
-        for name, cfg, when in (
+        paper = json.loads(preset("paper", _env(name)).to_json())
+        for setting, cfg, when in (
             (f"`{meta['config']['preset']}` preset", meta["config"], meta["created"]),
             ("paper", paper, None),
         ):
             t, m, d = cfg["train"], cfg["model"], cfg["data"]
             trained = "-" if when is None else f"{when['device']}, {when['date'][:10]}"
             lines.append(
-                f"| {env_id} | {name} | {m['d_model']} / {m['depth']} | "
+                f"| {_label(name)} | {setting} | {m['d_model']} / {m['depth']} | "
                 f"{d['horizon']} / {d['stride']} | {_budget(t['teacher'])} | "
                 f"{_budget(t['student'])} | {_budget(t['inverse_dynamics'])} | "
                 f"{_budget(t['critic'])} | {trained} |"
@@ -279,15 +304,15 @@ def _verdict(ok: bool, miss: float, unit: str = "") -> str:
 
 def _targets(all_results: dict, races: dict) -> list[str]:
     out = []
-    for env_id, results in all_results.items():
+    for name, results in all_results.items():
         by = {(r["sampler"], r["steps"]): r for r in results}
         if ("ctm", 1) not in by:
             continue
         ctp = by[("ctm", 1)]
         ours = ctp["normalized_score"]["mean"]
-        diffuser = PAPER[env_id]["Diffuser"][0]
+        diffuser = PAPER[_env(name)]["Diffuser"][0]
         out.append(
-            f"- {env_id}: CTP-1 {ours:.1f} (n={ctp['episodes']}) vs paper Diffuser {diffuser}: "
+            f"- {_label(name)}: CTP-1 {ours:.1f} (n={ctp['episodes']}) vs paper Diffuser {diffuser}: "
             f"{_verdict(ours >= diffuser, diffuser - ours)}"
         )
         if ("diffusion", 20) in by:
@@ -295,46 +320,46 @@ def _targets(all_results: dict, races: dict) -> list[str]:
             n, d20_mean = d20["episodes"], d20["normalized_score"]["mean"]
             same = float(np.mean(ctp["episode_scores"][:n]))  # episode i starts from seed + i
             out.append(
-                f"- {env_id}: CTP-1 {ours:.1f} vs our diffusion-20 {d20_mean:.1f} (n={n}); on "
+                f"- {_label(name)}: CTP-1 {ours:.1f} vs our diffusion-20 {d20_mean:.1f} (n={n}); on "
                 f"the same {n} episodes CTP-1 scores {same:.1f}: "
                 f"{_verdict(same >= d20_mean, d20_mean - same)}"
             )
         else:
             out.append(
-                f"- {env_id}: CTP-1 vs our diffusion-20: not measured (diffusion-20 not run)"
+                f"- {_label(name)}: CTP-1 vs our diffusion-20: not measured (diffusion-20 not run)"
             )
-        if env_id == "maze2d-umaze-v1":
-            out += _eval_time_targets(env_id, ctp)
-    for env_id, race in races.items():
+        if _env(name) == "maze2d-umaze-v1":
+            out += _eval_time_targets(name, ctp)
+    for name, race in races.items():
         ratio, ceiling = race["ratio_20_over_1"], race["ratio_ceiling"]
         ctp_ms = race["latency_ms"]["ctm-1"]["median_ms"]
         need = max(30.0, 0.9 * ceiling)
         out.append(
-            f"- {env_id}: latency ratio {ratio:.1f}x (target >= 30x and >= 90 % of {ceiling:.1f}x: "
+            f"- {_label(name)}: latency ratio {ratio:.1f}x (target >= 30x and >= 90 % of {ceiling:.1f}x: "
             f"{_verdict(ratio >= need, need - ratio, 'x')}); CTP-1 {ctp_ms:.1f} ms "
             f"(target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')})"
         )
     return out
 
 
-def _timing_runs(env_id: str) -> list[dict]:
-    """Re-runs of the CTP-1 evaluation under torchrun: results/maze2d/<env>-ctm-1-procs<K>.json."""
-    return [json.loads(p.read_text()) for p in sorted(OUT.glob(f"{env_id}-ctm-1-procs*.json"))]
+def _timing_runs(name: str) -> list[dict]:
+    """Re-runs of the CTP-1 evaluation under torchrun: results/maze2d/<run>-ctm-1-procs<K>.json."""
+    return [json.loads(p.read_text()) for p in sorted(OUT.glob(f"{name}-ctm-1-procs*.json"))]
 
 
-def _eval_time_targets(env_id: str, ctp: dict) -> list[str]:
+def _eval_time_targets(name: str, ctp: dict) -> list[str]:
     """The 150-episode U-Maze wall-clock target, for the benchmark's own CTP-1 evaluation and
     for every timing run beside it (`ctp evaluate` under torchrun, written to
     results/maze2d/<env>-ctm-1-procs<K>.json), each compared episode by episode with the first."""
     out = []
-    runs = [ctp, *_timing_runs(env_id)]
+    runs = [ctp, *_timing_runs(name)]
     for r in runs:
         if r["episodes"] < 150:
             continue
         minutes = r["wall_seconds"] / 60
         same = sum(a == b for a, b in zip(r["episode_scores"], ctp["episode_scores"], strict=False))
         out.append(
-            f"- {env_id}: 150-episode CTP-1 evaluation {minutes:.1f} min with "
+            f"- {_label(name)}: 150-episode CTP-1 evaluation {minutes:.1f} min with "
             f"{r.get('processes', 1)} process(es) on {r['device']}, {r['num_envs']} envs at a time "
             f"per process (target <= 10 min: {_verdict(minutes <= 10, minutes - 10, ' min')})"
             + ("" if r is ctp else f"; {same} of {r['episodes']} episode scores equal the above")
@@ -348,12 +373,12 @@ def _plots(all_results: dict, races: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    for kind, ylabel, name in (
+    for kind, ylabel, filename in (
         ("score", "normalized score", "maze2d-score.png"),
         ("latency", "decision latency (ms, 1 env x 50 candidates)", "maze2d-latency.png"),
     ):
         fig, ax = plt.subplots(figsize=(6, 4))
-        for env_id, results in all_results.items():
+        for name, results in all_results.items():
             for sampler, marker in (("ctm", "o"), ("diffusion", "s")):
                 rows = sorted(
                     (r for r in results if r["sampler"] == sampler), key=lambda r: r["steps"]
@@ -364,11 +389,11 @@ def _plots(all_results: dict, races: dict) -> None:
                 if kind == "score":
                     ys = [r["normalized_score"]["mean"] for r in rows]
                     err = [r["normalized_score"]["stderr"] for r in rows]
-                    ax.errorbar(xs, ys, yerr=err, marker=marker, label=f"{env_id} {sampler}")
-                elif env_id in races:
-                    lat = races[env_id]["latency_ms"]
+                    ax.errorbar(xs, ys, yerr=err, marker=marker, label=f"{_label(name)} {sampler}")
+                elif name in races:
+                    lat = races[name]["latency_ms"]
                     ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
-                    ax.plot(xs, ys, marker=marker, label=f"{env_id} {sampler}")
+                    ax.plot(xs, ys, marker=marker, label=f"{_label(name)} {sampler}")
         ax.set_xscale("log")
         if kind == "latency":
             ax.set_yscale("log")
@@ -377,7 +402,7 @@ def _plots(all_results: dict, races: dict) -> None:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
         fig.tight_layout()
-        fig.savefig(RESULTS / name, dpi=120)
+        fig.savefig(RESULTS / filename, dpi=120)
         plt.close(fig)
 
 
@@ -386,6 +411,9 @@ def main() -> None:
     parser.add_argument("--mazes", nargs="+", default=list(MAZES), choices=list(MAZES))
     parser.add_argument("--evals", nargs="*", default=PLAN, choices=PLAN, help="which to run")
     parser.add_argument("--preset", default="cpu")
+    parser.add_argument(
+        "--paths", default="episodes", choices=list(RUNS), help="training paths (docs/choices.md)"
+    )
     parser.add_argument("--episodes", type=int, default=150)
     parser.add_argument("--expensive-episodes", type=int, default=30)
     parser.add_argument("--expensive-from", type=int, default=10, help="diffusion K from which")

@@ -46,6 +46,7 @@ def test_tiny_pipeline_trains_and_evaluates_both_samplers(tmp_path, umaze_datase
         for key in REQUIRED:
             assert key in results, key
         assert results["nfe_per_decision"] == nfe
+        assert results["training_paths"] == "episodes"
         assert np.isfinite(results["normalized_score"]["mean"])
         assert np.isfinite(results["return"]["mean"])
         assert results["latency_ms"]["median"] > 0

@@ -77,11 +77,16 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     sharded = _evaluation("ctm", 1, 100.0, 150, 420.0) | {"processes": 2}
     sharded["episode_scores"][:3] = [0.0, 0.0, 0.0]
     _put(bench, "maze2d-umaze-v1-ctm-1-procs2", sharded)
+    _put(bench, "maze2d-large-v1-goal_arrivals-ctm-1", _evaluation("ctm", 1, 125.0, 150, 800.0))
     bench.write_report()
 
     md = (bench.RESULTS / "maze2d.md").read_text()
     report = json.loads((bench.RESULTS / "maze2d.json").read_text())
-    assert list(report["evaluations"]) == ["maze2d-umaze-v1", "maze2d-large-v1"]
+    assert list(report["evaluations"]) == [
+        "maze2d-umaze-v1",
+        "maze2d-large-v1",
+        "maze2d-large-v1-goal_arrivals",
+    ]
     assert [r["steps"] for r in report["evaluations"]["maze2d-umaze-v1"]] == [1, 20]
     assert (
         "| maze2d-large-v1 | 130.0 ± 2.0 (n=150) | not run | not run | 140.0 ± 3.0 (n=150) | 216.7"
@@ -89,6 +94,8 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     )
     assert "CTP-1 100.0 (n=150) vs paper Diffuser 113.9: missed by 13.9" in md
     assert "CTP-1 130.0 (n=150) vs paper Diffuser 123.0: met" in md
+    assert "| maze2d-large-v1, goal-arrival paths | 125.0 ± 2.0 (n=150) | not run |" in md
+    assert "- maze2d-large-v1, goal-arrival paths: CTP-1 125.0 (n=150) vs paper Diffuser" in md
     assert "CTP-1 100.0 vs our diffusion-20 110.0 (n=30); on the same 30 episodes CTP-1" in md
     assert "episodes CTP-1 scores 100.0: missed by 10.0" in md
     assert "evaluation 15.0 min with 1 process(es) on CPU, 16 envs" in md

@@ -86,6 +86,7 @@ def evaluate_run(
         {
             "run_dir": str(run_dir),
             "schedule": planner.schedule,
+            "training_paths": cfg.data.paths,
             **({"processes": K} if K > 1 else {}),
             # Data that is not a real D4RL dataset says so in every result trained on it.
             **({"note": meta["dataset_note"]} if meta.get("dataset_note") else {}),

@@ -64,8 +64,9 @@ def _prepare_run_dir(
     }
     has_config = config_path.is_file()
     if has_config:
-        old = json.loads(config_path.read_text())
-        if old.get("config") != meta["config"]:
+        old = json.loads(config_path.read_text()).get("config")
+        # Rebuilt, so a folder written before a field existed compares with that field's default.
+        if old is None or RunConfig.from_json(json.dumps(old)) != cfg:
             raise CTPError(
                 f"{run_dir} already holds a run with a different configuration; "
                 "pass a new --out folder (or the same options to resume)"

@@ -1,0 +1,37 @@
+"""A run trained on DV's goal-arrival paths records them and fits its critic to -(steps to go)."""
+
+import json
+
+import pytest
+
+from ctp.config import with_paths
+from ctp.data.episodes import goal_arrival_paths, join_timeout_episodes
+from ctp.data.loading import load_dataset
+from ctp.errors import CTPError
+from ctp.models import load_run
+from ctp.training.train import train
+from helpers import tiny_config
+
+
+def test_training_on_goal_arrival_paths(tmp_path, umaze_dataset):
+    cfg = with_paths(tiny_config(2), "goal_arrivals")
+    run = train(cfg, umaze_dataset, tmp_path / "run", progress=False)
+    assert load_run(run).config.data == cfg.data
+    paths = goal_arrival_paths(join_timeout_episodes(load_dataset(umaze_dataset)))
+    longest = max(len(p) for p in paths.episodes)
+    norms = json.loads((run / "normalizers.json").read_text())
+    # R_k = -(steps from k to the arrival): 0 at an arrival, -(longest - 1) at the longest start.
+    assert norms["return_max"] == 0.0
+    assert norms["return_min"] == -(longest - 1)
+
+
+def test_a_run_written_before_the_paths_switch_still_resumes(tmp_path, umaze_dataset):
+    cfg = tiny_config(2)
+    run = train(cfg, umaze_dataset, tmp_path / "run", progress=False)
+    meta = json.loads((run / "config.json").read_text())
+    for key in ("paths", "reward_offset", "max_path_length"):
+        del meta["config"]["data"][key]  # as in the checkpoints committed before these fields
+    (run / "config.json").write_text(json.dumps(meta))
+    assert train(cfg, umaze_dataset, run, progress=False) == run
+    with pytest.raises(CTPError, match="different configuration"):
+        train(with_paths(cfg, "goal_arrivals"), umaze_dataset, run, progress=False)

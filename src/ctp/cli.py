@@ -68,6 +68,8 @@ class Train:
     """Stages to train, in the paper's order."""
     paths: Literal["episodes", "goal_arrivals"] | None = None
     """Training paths (default: the preset's); goal_arrivals is DV's Maze2D cut, critic r - 1, gamma 1."""
+    inverse_dynamics_data: Literal["paths", "episodes"] | None = None
+    """Inverse-dynamics windows: the training paths or the uncut episodes (default: the preset's)."""
     device: str = "auto"
     """auto, cpu or cuda[:i]."""
     seed: int = 0
@@ -190,6 +192,9 @@ def _train(cmd: Train) -> None:
     cfg = preset(cmd.preset, cmd.env_id)
     if cmd.paths is not None:
         cfg = with_paths(cfg, cmd.paths)
+    if cmd.inverse_dynamics_data is not None:
+        data = dataclasses.replace(cfg.data, inverse_dynamics_data=cmd.inverse_dynamics_data)
+        cfg = dataclasses.replace(cfg, data=data)
     cfg = dataclasses.replace(
         cfg, train=dataclasses.replace(cfg.train, device=cmd.device, seed=cmd.seed)
     )

@@ -44,6 +44,8 @@ class DataConfig:
     """Added to every reward before the critic's return (DV's Maze2D: -1, with gamma 1)."""
     max_path_length: int = 800
     """Longest goal-arrival path kept, in steps (DV's default)."""
+    inverse_dynamics_data: Literal["paths", "episodes"] = "paths"
+    """Inverse-dynamics windows: from the training paths, or the uncut episodes (DV's policy data)."""
 
 
 @dataclass(frozen=True)

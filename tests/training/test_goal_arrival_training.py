@@ -1,7 +1,9 @@
 """A run trained on DV's goal-arrival paths records them and fits its critic to -(steps to go)."""
 
+import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from ctp.config import with_paths
@@ -9,7 +11,7 @@ from ctp.data.episodes import goal_arrival_paths, join_timeout_episodes
 from ctp.data.loading import load_dataset
 from ctp.errors import CTPError
 from ctp.models import load_run
-from ctp.training.train import train
+from ctp.training.train import train, training_windows
 from helpers import tiny_config
 
 
@@ -35,3 +37,20 @@ def test_a_run_written_before_the_paths_switch_still_resumes(tmp_path, umaze_dat
     assert train(cfg, umaze_dataset, run, progress=False) == run
     with pytest.raises(CTPError, match="different configuration"):
         train(with_paths(cfg, "goal_arrivals"), umaze_dataset, run, progress=False)
+
+
+def test_the_inverse_dynamics_may_keep_the_uncut_episodes(umaze_dataset):
+    dataset = load_dataset(umaze_dataset)
+    data = with_paths(tiny_config(2), "goal_arrivals").data
+    windows, id_windows = training_windows(data, dataset)
+    assert id_windows is windows
+    uncut = dataclasses.replace(data, inverse_dynamics_data="episodes")
+    windows, id_windows = training_windows(uncut, dataset)
+    paths = goal_arrival_paths(join_timeout_episodes(dataset))
+    assert windows.num_windows == paths.num_transitions < dataset.num_transitions
+    assert id_windows.num_windows == dataset.num_transitions
+    np.testing.assert_array_equal(id_windows.actions, dataset.concatenated("actions"))
+    # Without goal-arrival paths there is one set of windows whatever the switch says.
+    plain = dataclasses.replace(tiny_config(2).data, inverse_dynamics_data="episodes")
+    windows, id_windows = training_windows(plain, dataset)
+    assert id_windows is windows

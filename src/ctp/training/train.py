@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 from ctp import distributed
-from ctp.config import RunConfig
-from ctp.data.episodes import goal_arrival_paths, join_timeout_episodes
+from ctp.config import DataConfig, RunConfig
+from ctp.data.episodes import OfflineDataset, goal_arrival_paths, join_timeout_episodes
 from ctp.data.loading import check_dims, load_dataset
 from ctp.data.normalize import GaussianNormalizer, MinMaxNormalizer
 from ctp.data.windows import JumpWindows
@@ -110,6 +110,24 @@ def _build_stage(
     return CriticStage(cfg, sampler, device, obs_dim)
 
 
+def training_windows(d: DataConfig, dataset: OfflineDataset) -> tuple[JumpWindows, JumpWindows]:
+    """(windows of the teacher, student and critic, windows of the inverse dynamics).
+
+    Maze2D episodes are first joined into one trajectory (`join_timeouts`) and optionally cut
+    into goal-arrival paths (`paths`); the inverse dynamics, which reads only a_k and s_{k+M},
+    may keep the uncut episodes (`inverse_dynamics_data`).
+    """
+    if d.join_timeouts:
+        dataset = join_timeout_episodes(dataset)
+    episodes = dataset
+    if d.paths == "goal_arrivals":
+        dataset = goal_arrival_paths(dataset, d.max_path_length)
+    windows = JumpWindows(dataset, d.horizon, d.stride, d.gamma, d.reward_offset)
+    if d.inverse_dynamics_data == "episodes" and episodes is not dataset:
+        return windows, JumpWindows(episodes, d.horizon, d.stride, d.gamma, d.reward_offset)
+    return windows, windows
+
+
 def train(
     cfg: RunConfig,
     dataset_path: str | Path,
@@ -137,13 +155,7 @@ def train(
     if task.adapt_dataset is not None:
         dataset = task.adapt_dataset(dataset)
     check_dims(dataset, task.name, obs_dim=task.obs_dim, act_dim=task.act_dim)
-    if cfg.data.join_timeouts:
-        dataset = join_timeout_episodes(dataset)
-    if cfg.data.paths == "goal_arrivals":
-        dataset = goal_arrival_paths(dataset, cfg.data.max_path_length)
-    windows = JumpWindows(
-        dataset, cfg.data.horizon, cfg.data.stride, cfg.data.gamma, cfg.data.reward_offset
-    )
+    windows, id_windows = training_windows(cfg.data, dataset)
     obs_dim, act_dim = dataset.obs_dim, dataset.act_dim
 
     device, created = distributed.setup(resolve_device(cfg.train.device))
@@ -154,13 +166,19 @@ def train(
         torch.manual_seed(cfg.train.seed)
         rank = distributed.rank()
         sampler = WindowSampler(windows, normalizers, device, cfg.train.seed)
+        id_sampler = sampler
+        if id_windows is not windows:
+            id_sampler = WindowSampler(id_windows, normalizers, device, cfg.train.seed)
         for index, name in enumerate(STAGES):
             if name not in stages or (run_dir / f"{name}.safetensors").is_file():
                 continue
             # The same initial weights on every rank; its own stream of windows per rank.
             torch.manual_seed(cfg.train.seed + 100 * index)
-            sampler.rng = np.random.default_rng([cfg.train.seed, index] + ([rank] if rank else []))
-            stage = _build_stage(name, cfg, sampler, device, run_dir, obs_dim, act_dim)
+            stage_sampler = id_sampler if name == "inverse_dynamics" else sampler
+            stage_sampler.rng = np.random.default_rng(
+                [cfg.train.seed, index] + ([rank] if rank else [])
+            )
+            stage = _build_stage(name, cfg, stage_sampler, device, run_dir, obs_dim, act_dim)
             run_stage(
                 stage,
                 run_dir,

@@ -10,7 +10,8 @@ every step skips what is already there, so the command can be re-run (also acros
 until everything is, and processes that run different mazes or `--evals` side by side do not
 overwrite each other's results. `--paths goal_arrivals` trains and evaluates a second set of
 checkpoints on DV's goal-arrival paths (docs/choices.md); its files carry the suffix
-`-goal_arrivals` and its rows are labelled so.
+`-goal_arrivals` and its rows are labelled so; `--paths goal_arrivals_id_episodes` also trains
+the inverse dynamics on the uncut episodes (suffix `-goal_arrivals-id_episodes`).
 
     python benchmarks/maze2d.py --mazes umaze --preset cpu
     python benchmarks/maze2d.py --mazes medium --paths goal_arrivals --evals ctm-1
@@ -40,12 +41,31 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 }
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
-RUNS = {"episodes": "", "goal_arrivals": "-goal_arrivals"}  # training paths -> run-name suffix
+# Training data of a set of checkpoints -> (run-name suffix, label, inverse-dynamics windows).
+RUNS = {
+    "episodes": ("", "", "paths"),
+    "goal_arrivals": ("-goal_arrivals", ", goal-arrival paths", "paths"),
+    "goal_arrivals_id_episodes": (
+        "-goal_arrivals-id_episodes",
+        ", goal-arrival paths, inverse dynamics on episodes",
+        "episodes",
+    ),
+}
 
 
 def run_name(env_id: str, paths: str) -> str:
-    """The checkpoint folder and result-file prefix of one maze trained on one kind of paths."""
-    return env_id + RUNS[paths]
+    """The checkpoint folder and result-file prefix of one maze trained on one kind of data."""
+    return env_id + RUNS[paths][0]
+
+
+def run_config(preset_name: str, env_id: str, paths: str):
+    """The preset with the training data of `paths` (a key of RUNS)."""
+    from dataclasses import replace
+
+    from ctp.config import preset, with_paths
+
+    cfg = with_paths(preset(preset_name, env_id), paths.removesuffix("_id_episodes"))
+    return replace(cfg, data=replace(cfg.data, inverse_dynamics_data=RUNS[paths][2]))
 
 
 def _env(name: str) -> str:
@@ -53,7 +73,8 @@ def _env(name: str) -> str:
 
 
 def _label(name: str) -> str:
-    return _env(name) + (", goal-arrival paths" if name != _env(name) else "")
+    suffix = name.removeprefix(_env(name))
+    return _env(name) + next(label for s, label, _ in RUNS.values() if s == suffix)
 
 
 def _split(name: str) -> tuple[str, int]:
@@ -78,7 +99,6 @@ def _write(path: Path, text: str) -> None:
 
 
 def run_maze(env_id: str, args) -> None:
-    from ctp.config import preset, with_paths
     from ctp.datagen.maze2d import generate_maze2d
     from ctp.eval.workflow import evaluate_run
     from ctp.training.train import train
@@ -88,7 +108,7 @@ def run_maze(env_id: str, args) -> None:
         generate_maze2d(env_id, dataset, seed=0, progress=True)
     name = run_name(env_id, args.paths)
     run_dir = CHECKPOINTS / name
-    train(with_paths(preset(args.preset, env_id), args.paths), dataset, run_dir, progress=True)
+    train(run_config(args.preset, env_id, args.paths), dataset, run_dir, progress=True)
     OUT.mkdir(parents=True, exist_ok=True)
     race = OUT / f"{name}-latency.json"
     if args.latency and (args.rerun_latency or not race.is_file()):
@@ -412,7 +432,7 @@ def main() -> None:
     parser.add_argument("--evals", nargs="*", default=PLAN, choices=PLAN, help="which to run")
     parser.add_argument("--preset", default="cpu")
     parser.add_argument(
-        "--paths", default="episodes", choices=list(RUNS), help="training paths (docs/choices.md)"
+        "--paths", default="episodes", choices=list(RUNS), help="training data (docs/choices.md)"
     )
     parser.add_argument("--episodes", type=int, default=150)
     parser.add_argument("--expensive-episodes", type=int, default=30)

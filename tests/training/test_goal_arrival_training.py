@@ -27,7 +27,9 @@ def test_training_on_goal_arrival_paths(tmp_path, umaze_dataset):
     assert norms["return_min"] == -(longest - 1)
 
 
-def test_a_run_written_before_the_paths_switch_still_resumes(tmp_path, umaze_dataset):
+def test_a_run_written_before_the_paths_switch_or_on_another_device_resumes(
+    tmp_path, umaze_dataset
+):
     cfg = tiny_config(2)
     run = train(cfg, umaze_dataset, tmp_path / "run", progress=False)
     meta = json.loads((run / "config.json").read_text())
@@ -35,6 +37,8 @@ def test_a_run_written_before_the_paths_switch_still_resumes(tmp_path, umaze_dat
         del meta["config"]["data"][key]  # as in the checkpoints committed before these fields
     (run / "config.json").write_text(json.dumps(meta))
     assert train(cfg, umaze_dataset, run, progress=False) == run
+    elsewhere = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, device="auto"))
+    assert train(elsewhere, umaze_dataset, run, progress=False) == run  # the device may change
     with pytest.raises(CTPError, match="different configuration"):
         train(with_paths(cfg, "goal_arrivals"), umaze_dataset, run, progress=False)
 

@@ -246,8 +246,8 @@ def write_report() -> None:
     lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]
     lines += [
-        "| maze | sampler | steps | NFE | episodes | normalized score | DV accounting | success | decision ms (E envs x processes) | wall min | commit | date |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| maze | sampler | steps | NFE | episodes | normalized score | DV accounting | success | first arrival | stays | decision ms (E envs x processes) | wall min | commit | date |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, results in all_results.items():
         for r in [*results, *_timing_runs(name)]:
@@ -257,7 +257,7 @@ def write_report() -> None:
             lines.append(
                 f"| {_label(name)} | {r['sampler']} | {r['steps']} | {r['nfe_per_decision']} | "
                 f"{r['episodes']} | {_fmt(r['normalized_score'])} | {latched} | "
-                f"{r['success_rate']:.2f} | "
+                f"{r['success_rate']:.2f} | {_arrival(r)} | "
                 f"{r['latency_ms']['median']:.1f} ({r['num_envs']} x {r.get('processes', 1)}) | "
                 f"{r['wall_seconds'] / 60:.1f} | {r['git_commit'][:7]} | {r['date'][:10]} |"
             )
@@ -267,6 +267,8 @@ def write_report() -> None:
         "only steps spent within 0.5 of the goal count (Diffuser's accounting). DV accounting",
         "counts every step from the first goal hit on, whether the agent stays or not; it is",
         "computed from the same episodes, for comparison with papers that score that way.",
+        '"First arrival" is the median step of the first goal hit over the episodes that hit it;',
+        '"stays" is the share of the steps after each first hit that are spent at the goal.',
     ]
     lines += ["", "## Latency, 1 environment x 50 candidates", ""]
     for name, race in races.items():
@@ -282,6 +284,26 @@ def write_report() -> None:
     lines += ["", "![score](maze2d-score.png)", "", "![latency](maze2d-latency.png)", ""]
     _write(RESULTS / "maze2d.md", "\n".join(lines))
     _plots(all_results, races)
+
+
+def _arrival(r: dict) -> str:
+    """Two table cells: the median step of the first goal hit over the episodes with one, and
+    the share of the steps from each first hit on (T - f + 1, f 1-based) spent at the goal
+    (Maze2D's reward is 1 there and 0 elsewhere, so that is the return over them)."""
+    if "episode_first_reward_steps" not in r:  # results written before the field existed
+        return "- | -"
+    hits = [
+        (f, ret, T)
+        for f, ret, T in zip(
+            r["episode_first_reward_steps"], r["episode_returns"], r["episode_lengths"], strict=True
+        )
+        if f is not None
+    ]
+    if not hits:
+        return "- | -"
+    median = float(np.median([f for f, _, _ in hits]))
+    stays = sum(ret for _, ret, _ in hits) / sum(T - f + 1 for f, _, T in hits)
+    return f"{median:.0f} | {100 * stays:.0f} %"
 
 
 def _budget(stage: dict) -> str:
@@ -348,7 +370,7 @@ def _targets(all_results: dict, races: dict) -> list[str]:
             out.append(
                 f"- {_label(name)}: CTP-1 vs our diffusion-20: not measured (diffusion-20 not run)"
             )
-        if _env(name) == "maze2d-umaze-v1":
+        if name == "maze2d-umaze-v1":  # the target times the benchmark's own checkpoints
             out += _eval_time_targets(name, ctp)
     for name, race in races.items():
         ratio, ceiling = race["ratio_20_over_1"], race["ratio_ceiling"]

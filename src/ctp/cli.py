@@ -320,6 +320,10 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         print("ctp: interrupted", file=sys.stderr)
         raise SystemExit(130) from None
+    except BrokenPipeError:
+        # The reader (`ctp envs | head`) closed the pipe: stop quietly, as other tools do.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        raise SystemExit(0) from None
     except OSError as err:
         print(f"ctp: error: {err}", file=sys.stderr)
         raise SystemExit(2) from None

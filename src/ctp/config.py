@@ -200,10 +200,15 @@ def with_paths(cfg: RunConfig, paths: Literal["episodes", "goal_arrivals"]) -> R
     """
     from ctp.envs.registry import get_task
 
+    task = get_task(cfg.env_id)
+    if paths == "goal_arrivals" and task.domain != "maze2d":
+        raise CTPError(
+            f"goal_arrivals paths need Maze2D's 0/1 goal reward; {task.name} is a {task.domain} task"
+        )
     if paths == "goal_arrivals":
         data = replace(cfg.data, paths=paths, reward_offset=-1.0, gamma=1.0)
     elif paths == "episodes":
-        data = replace(cfg.data, paths=paths, reward_offset=0.0, gamma=get_task(cfg.env_id).gamma)
+        data = replace(cfg.data, paths=paths, reward_offset=0.0, gamma=task.gamma)
     else:
         raise CTPError(f"unknown paths {paths!r}; choose episodes or goal_arrivals")
     return replace(cfg, data=data)

@@ -64,9 +64,15 @@ def _put(bench, name: str, obj: dict) -> None:
 
 def test_report_reads_every_file_and_states_each_miss(bench):
     _put(bench, "maze2d-umaze-v1-ctm-1", _evaluation("ctm", 1, 100.0, 150, 900.0))
-    _put(bench, "maze2d-umaze-v1-diffusion-20", _evaluation("diffusion", 20, 110.0, 30, 5000.0))
+    d20 = _evaluation("diffusion", 20, 110.0, 30, 5000.0)
+    d20 |= {"episode_returns": [50.0] * 30, "episode_lengths": [300] * 30}
+    _put(bench, "maze2d-umaze-v1-diffusion-20", d20)
     large = _evaluation("ctm", 1, 130.0, 150, 3000.0)
     large["normalized_score_latched"] = {"mean": 140.0, "stderr": 3.0}
+    # Three of the episodes: first hits at steps 11 and 291 (1-based) of 300, one never.
+    large["episode_first_reward_steps"] = [11, None, 291] + [None] * 147
+    large["episode_returns"] = [290.0, 0.0, 6.0] + [0.0] * 147
+    large["episode_lengths"] = [300] * 150
     _put(bench, "maze2d-large-v1-ctm-1", large)
     _put(bench, "maze2d-umaze-v1-latency", _race(ctp_ms=16.0, d20_ms=320.0, c=0.0))
     run_dir = bench.CHECKPOINTS / "maze2d-umaze-v1"
@@ -94,6 +100,10 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     )
     assert "CTP-1 100.0 (n=150) vs paper Diffuser 113.9: missed by 13.9" in md
     assert "CTP-1 130.0 (n=150) vs paper Diffuser 123.0: met" in md
+    # median of 11 and 291; (290 + 6) of the (290 + 10) steps from the first hits on
+    assert "| 130.0 ± 2.0 | 140.0 ± 3.0 | 0.90 | 151 | 99 % | 100.0 (16 x 1) |" in md
+    assert "| 100.0 ± 2.0 | - | 0.90 | - | - | 100.0 (16 x 1) |" in md  # fields not recorded
+    assert "| 110.0 ± 2.0 | - | 0.90 | - | - | 100.0 (16 x 1) |" in md  # only the returns
     assert "| maze2d-large-v1, goal-arrival paths | 125.0 ± 2.0 (n=150) | not run |" in md
     assert "- maze2d-large-v1, goal-arrival paths: CTP-1 125.0 (n=150) vs paper Diffuser" in md
     assert "CTP-1 100.0 vs our diffusion-20 110.0 (n=30); on the same 30 episodes CTP-1" in md

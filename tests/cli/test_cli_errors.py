@@ -148,3 +148,16 @@ def test_action_dimension_mismatch(capsys, tmp_path):
     path = write_d4rl(tmp_path / "act.hdf5", actions=np.zeros((50, 3), np.float32))
     code, _, err = train_tiny(capsys, path, tmp_path)
     assert_one_line_error(code, err, "act.hdf5", "action dimension 3", "expects 2")
+
+
+def test_a_reader_that_closes_the_pipe_early_gets_no_error():
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ctp", "envs"], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    proc.stdout.close()  # the reader goes away before the table is printed (`ctp envs | head -0`)
+    stderr = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 0, stderr
+    assert "error" not in stderr and "Traceback" not in stderr

@@ -80,6 +80,8 @@ def test_with_paths_sets_the_critic_targets_with_the_paths():
     assert type(dv).from_json(dv.to_json()) == dv
     with pytest.raises(CTPError, match="unknown paths"):
         with_paths(cpu, "segments")
+    with pytest.raises(CTPError, match="hopper-medium-v2 is a locomotion task"):
+        with_paths(preset("cpu", "hopper-medium-v2"), "goal_arrivals")
 
 
 def test_cli_train_dry_run_takes_the_paths(capsys):

@@ -158,6 +158,8 @@ def train(
     if task.adapt_dataset is not None:
         dataset = task.adapt_dataset(dataset)
     check_dims(dataset, task.name, obs_dim=task.obs_dim, act_dim=task.act_dim)
+    if cfg.data.paths == "goal_arrivals" and task.domain != "maze2d":
+        raise CTPError(f"data.paths goal_arrivals is for Maze2D only, not {task.name}")
     windows, id_windows = training_windows(cfg.data, dataset)
     obs_dim, act_dim = dataset.obs_dim, dataset.act_dim
 

@@ -41,13 +41,15 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 }
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
-# Training data of a set of checkpoints -> (run-name suffix, label, inverse-dynamics windows).
+# Training data of a set of checkpoints -> (run-name suffix, label, data.paths,
+# data.inverse_dynamics_data).
 RUNS = {
-    "episodes": ("", "", "paths"),
-    "goal_arrivals": ("-goal_arrivals", ", goal-arrival paths", "paths"),
+    "episodes": ("", "", "episodes", "paths"),
+    "goal_arrivals": ("-goal_arrivals", ", goal-arrival paths", "goal_arrivals", "paths"),
     "goal_arrivals_id_episodes": (
         "-goal_arrivals-id_episodes",
         ", goal-arrival paths, inverse dynamics on episodes",
+        "goal_arrivals",
         "episodes",
     ),
 }
@@ -64,8 +66,9 @@ def run_config(preset_name: str, env_id: str, paths: str):
 
     from ctp.config import preset, with_paths
 
-    cfg = with_paths(preset(preset_name, env_id), paths.removesuffix("_id_episodes"))
-    return replace(cfg, data=replace(cfg.data, inverse_dynamics_data=RUNS[paths][2]))
+    _, _, data_paths, id_data = RUNS[paths]
+    cfg = with_paths(preset(preset_name, env_id), data_paths)
+    return replace(cfg, data=replace(cfg.data, inverse_dynamics_data=id_data))
 
 
 def _env(name: str) -> str:
@@ -74,7 +77,7 @@ def _env(name: str) -> str:
 
 def _label(name: str) -> str:
     suffix = name.removeprefix(_env(name))
-    return _env(name) + next(label for s, label, _ in RUNS.values() if s == suffix)
+    return _env(name) + next(label for s, label, *_ in RUNS.values() if s == suffix)
 
 
 def _split(name: str) -> tuple[str, int]:
@@ -246,9 +249,10 @@ def write_report() -> None:
     lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]
     lines += [
-        "| maze | sampler | steps | NFE | episodes | normalized score | DV accounting | success | first arrival | stays | decision ms (E envs x processes) | wall min | commit | date |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| maze | sampler | steps | NFE | episodes | normalized score | DV accounting | success | first arrival | stays | decision ms (E envs x processes) | wall min | commit | machine | date |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    commands = []
     for name, results in all_results.items():
         for r in [*results, *_timing_runs(name)]:
             latched = (
@@ -259,8 +263,10 @@ def write_report() -> None:
                 f"{r['episodes']} | {_fmt(r['normalized_score'])} | {latched} | "
                 f"{r['success_rate']:.2f} | {_arrival(r)} | "
                 f"{r['latency_ms']['median']:.1f} ({r['num_envs']} x {r.get('processes', 1)}) | "
-                f"{r['wall_seconds'] / 60:.1f} | {r['git_commit'][:7]} | {r['date'][:10]} |"
+                f"{r['wall_seconds'] / 60:.1f} | {r['git_commit'][:7]} | {r['device']} | "
+                f"{r['date'][:10]} |"
             )
+            commands.append(f"- {_label(name)}, {r['sampler']} {r['steps']}: `{r['command']}`")
     lines += [
         "",
         "The normalized score is D4RL's: the sum of the sparse rewards over the whole episode, so",
@@ -269,6 +275,10 @@ def write_report() -> None:
         "computed from the same episodes, for comparison with papers that score that way.",
         '"First arrival" is the median step of the first goal hit over the episodes that hit it;',
         '"stays" is the share of the steps after each first hit that are spent at the goal.',
+        "",
+        "The command of each row, in the same order:",
+        "",
+        *commands,
     ]
     lines += ["", "## Latency, 1 environment x 50 candidates", ""]
     for name, race in races.items():
@@ -277,7 +287,8 @@ def write_report() -> None:
             f"- {_label(name)}: CTP-1 {lat['ctm-1']['median_ms']:.1f} ms, diffusion-20 "
             f"{lat['diffusion-20']['median_ms']:.1f} ms, ratio {race['ratio_20_over_1']:.1f}x "
             f"(ceiling (39 + c) / (1 + c) = {race['ratio_ceiling']:.1f}x with c = {race['c']:.3f}); "
-            f"{race['device']}, commit {race['git_commit'][:7]}, {race['date']}"
+            f"{race['device']}, commit {race['git_commit'][:7]}, {race['date']}: "
+            f"`{race['command']}`"
         )
     lines += ["", "## Targets", ""]
     lines += _targets(all_results, races)

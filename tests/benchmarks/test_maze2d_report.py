@@ -39,6 +39,7 @@ def _evaluation(sampler: str, steps: int, score: float, episodes: int, wall_s: f
         "git_commit": "abcdef0123",
         "date": "2026-12-12T00:00:00+00:00",
         "device": "CPU",
+        "command": f"ctp evaluate run --sampler {sampler} --steps {steps}",
         "episode_scores": [score] * episodes,
     }
 
@@ -55,6 +56,7 @@ def _race(ctp_ms: float, d20_ms: float, c: float) -> dict:
         "device": "CPU",
         "git_commit": "abcdef0123",
         "date": "2026-12-12",
+        "command": "benchmarks/maze2d.py --evals",
     }
 
 
@@ -115,6 +117,11 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     # ratio 20x against max(30, 0.9 * 39) = 35.1x; 16 ms against 15 ms
     assert "latency ratio 20.0x (target >= 30x and >= 90 % of 39.0x: missed by 15.1x)" in md
     assert "CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms)" in md
+    assert "CPU, commit abcdef0, 2026-12-12: `benchmarks/maze2d.py --evals`" in md
+    assert "| 15.0 | abcdef0 | CPU | 2026-12-12 |" in md  # commit, machine and date of a row
+    assert (
+        "- maze2d-umaze-v1, diffusion 20: `ctp evaluate run --sampler diffusion --steps 20`" in md
+    )
     assert (bench.RESULTS / "maze2d-score.png").stat().st_size > 0
     assert "| maze2d-umaze-v1 | `tiny` preset | 32 / 1 | 32 / 15 | 12 x 8 @ 0.001 |" in md
     assert "| maze2d-umaze-v1 | paper | 256 / 2 | 32 / 15 | 1,000,000 x 128 @ 0.0002 |" in md

@@ -127,7 +127,7 @@ def goal_arrival_paths(dataset: OfflineDataset, max_length: int = 800) -> Offlin
             start = max(start, end - max_length + 1)
             if end == start:
                 continue  # a visit at the episode's first step: no path leads to it
-            rows = slice(start, int(end) + 1)
+            rows = slice(start, end + 1)
             terminals = np.zeros(end + 1 - start, dtype=bool)
             terminals[-1] = True
             paths.append(

@@ -11,7 +11,11 @@ until everything is, and processes that run different mazes or `--evals` side by
 overwrite each other's results. `--paths goal_arrivals` trains and evaluates a second set of
 checkpoints on DV's goal-arrival paths (docs/choices.md); its files carry the suffix
 `-goal_arrivals` and its rows are labelled so; `--paths goal_arrivals_id_episodes` also trains
-the inverse dynamics on the uncut episodes (suffix `-goal_arrivals-id_episodes`).
+the inverse dynamics on the uncut episodes (suffix `-goal_arrivals-id_episodes`);
+`--paths goal_inpainting` trains on the per-target episodes of the data (not joined, so each
+ends where the controller stops at its target and is repeat-padded from there) with each window's
+last state inpainted, and evaluates with the maze's goal (zero velocity) inpainted at plan index
+H - 1, after Diffuser's Maze2D convention (suffix `-goal_inpainting`).
 
     python benchmarks/maze2d.py --mazes umaze --preset cpu
     python benchmarks/maze2d.py --mazes medium --paths goal_arrivals --evals ctm-1
@@ -41,16 +45,20 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 }
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
-# Training data of a set of checkpoints -> (run-name suffix, label, data.paths,
-# data.inverse_dynamics_data).
+# Training data of a set of checkpoints -> (run-name suffix, label, DataConfig fields); `paths`
+# goes through `with_paths`, which also sets what that choice implies.
 RUNS = {
-    "episodes": ("", "", "episodes", "paths"),
-    "goal_arrivals": ("-goal_arrivals", ", goal-arrival paths", "goal_arrivals", "paths"),
+    "episodes": ("", "", {"paths": "episodes"}),
+    "goal_arrivals": ("-goal_arrivals", ", goal-arrival paths", {"paths": "goal_arrivals"}),
     "goal_arrivals_id_episodes": (
         "-goal_arrivals-id_episodes",
         ", goal-arrival paths, inverse dynamics on episodes",
-        "goal_arrivals",
-        "episodes",
+        {"paths": "goal_arrivals", "inverse_dynamics_data": "episodes"},
+    ),
+    "goal_inpainting": (
+        "-goal_inpainting",
+        ", per-target episodes, goal inpainted at H-1",
+        {"paths": "episodes", "join_timeouts": False, "goal_inpainting": True},
     ),
 }
 
@@ -66,9 +74,9 @@ def run_config(preset_name: str, env_id: str, paths: str):
 
     from ctp.config import preset, with_paths
 
-    _, _, data_paths, id_data = RUNS[paths]
-    cfg = with_paths(preset(preset_name, env_id), data_paths)
-    return replace(cfg, data=replace(cfg.data, inverse_dynamics_data=id_data))
+    fields = dict(RUNS[paths][2])
+    cfg = with_paths(preset(preset_name, env_id), fields.pop("paths"))
+    return replace(cfg, data=replace(cfg.data, **fields))
 
 
 def _env(name: str) -> str:

@@ -8,18 +8,19 @@ benchmarks/results/maze2d.json, maze2d.md and the two figures. Each evaluation a
 race is its own file under benchmarks/results/maze2d/, and the report is rebuilt from those files:
 every step skips what is already there, so the command can be re-run (also across sessions)
 until everything is, and processes that run different mazes or `--evals` side by side do not
-overwrite each other's results. `--paths goal_arrivals` trains and evaluates a second set of
-checkpoints on DV's goal-arrival paths (docs/choices.md); its files carry the suffix
-`-goal_arrivals` and its rows are labelled so; `--paths goal_arrivals_id_episodes` also trains
-the inverse dynamics on the uncut episodes (suffix `-goal_arrivals-id_episodes`);
-`--paths goal_inpainting` trains on the per-target episodes of the data (not joined, so each
-ends where the controller stops at its target and is repeat-padded from there) with each window's
-last state inpainted, and evaluates with the maze's goal (zero velocity) inpainted at plan index
-H - 1, after Diffuser's Maze2D convention (suffix `-goal_inpainting`).
+overwrite each other's results. `--paths` picks the set of checkpoints (docs/choices.md), each
+with its own file-name suffix and row label: `goal_inpainting` (the presets' default, suffix
+`-goal_inpainting`) trains on the per-target episodes of the data (each ends where the controller
+stops at its target and is repeat-padded from there) with each window's last state inpainted,
+and plans with the maze's goal (zero velocity) inpainted at plan index H - 1, after Diffuser's
+Maze2D convention; `joined` (no suffix; the default before that set was measured) trains on the
+data joined into one trajectory and plans with the first state fixed only; `goal_arrivals`
+trains on DV's goal-arrival paths, and `goal_arrivals_id_episodes` also trains the inverse
+dynamics on the uncut episodes.
 
     python benchmarks/maze2d.py --mazes umaze --preset cpu
     python benchmarks/maze2d.py --mazes medium --paths goal_arrivals --evals ctm-1
-    python benchmarks/maze2d.py --mazes medium --evals ctm-1 ctm-2
+    python benchmarks/maze2d.py --mazes medium --paths joined --evals ctm-1 ctm-2
     python benchmarks/maze2d.py --report-only
 """
 
@@ -46,19 +47,24 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
 # Training data of a set of checkpoints -> (run-name suffix, label, DataConfig fields); `paths`
-# goes through `with_paths`, which also sets what that choice implies.
+# goes through `with_paths`, which also sets what that choice implies. The first is the
+# presets' default (docs/choices.md); the others are the alternatives measured against it.
 RUNS = {
-    "episodes": ("", "", {"paths": "episodes"}),
+    "goal_inpainting": (
+        "-goal_inpainting",
+        ", per-target episodes, goal inpainted at H-1",
+        {"paths": "episodes", "join_timeouts": False, "goal_inpainting": True},
+    ),
+    "joined": (
+        "",
+        ", joined trajectory",
+        {"paths": "episodes", "join_timeouts": True, "goal_inpainting": False},
+    ),
     "goal_arrivals": ("-goal_arrivals", ", goal-arrival paths", {"paths": "goal_arrivals"}),
     "goal_arrivals_id_episodes": (
         "-goal_arrivals-id_episodes",
         ", goal-arrival paths, inverse dynamics on episodes",
         {"paths": "goal_arrivals", "inverse_dynamics_data": "episodes"},
-    ),
-    "goal_inpainting": (
-        "-goal_inpainting",
-        ", per-target episodes, goal inpainted at H-1",
-        {"paths": "episodes", "join_timeouts": False, "goal_inpainting": True},
     ),
 }
 
@@ -249,9 +255,12 @@ def write_report() -> None:
         "not say which one its table uses. A planner that reaches the goal and then drifts off it",
         'scores low on the first and high on the second. Rows marked "goal-arrival paths" are',
         "checkpoints trained on DV's Maze2D paths, which end where the agent arrives at the goal,",
-        "with the critic fitted to -(steps to the goal) (docs/choices.md); the others are trained",
-        "on the dataset as one continuous trajectory with the critic fitted to the discounted sum",
-        "of the sparse rewards.",
+        'with the critic fitted to -(steps to the goal) (docs/choices.md). Rows marked "goal',
+        'inpainted" are trained on the per-target episodes of the data (each ends where the',
+        "controller stops at its target and is repeat-padded from there) with every window's last",
+        "state inpainted, and plan with the maze's goal (zero velocity) inpainted at H - 1. The",
+        "others are trained on the dataset as one continuous trajectory. Except for the",
+        "goal-arrival rows the critic is fitted to the discounted sum of the sparse rewards.",
     ]
     lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
     lines += _training_table(list(all_results))
@@ -473,7 +482,10 @@ def main() -> None:
     parser.add_argument("--evals", nargs="*", default=PLAN, choices=PLAN, help="which to run")
     parser.add_argument("--preset", default="cpu")
     parser.add_argument(
-        "--paths", default="episodes", choices=list(RUNS), help="training data (docs/choices.md)"
+        "--paths",
+        default="goal_inpainting",
+        choices=list(RUNS),
+        help="training data (docs/choices.md)",
     )
     parser.add_argument("--episodes", type=int, default=150)
     parser.add_argument("--expensive-episodes", type=int, default=30)

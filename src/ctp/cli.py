@@ -70,6 +70,10 @@ class Train:
     """Training paths (default: the preset's); goal_arrivals is DV's Maze2D cut, critic r - 1, gamma 1."""
     inverse_dynamics_data: Literal["paths", "episodes"] | None = None
     """Inverse-dynamics windows: the training paths or the uncut episodes (default: the preset's)."""
+    goal_inpainting: bool | None = None
+    """Maze2D: also inpaint each window's last state, to plan to the goal (default: the preset's)."""
+    join_timeouts: bool | None = None
+    """Maze2D: one joined trajectory, or the per-target episodes cut at timeouts (default: preset's)."""
     device: str = "auto"
     """auto, cpu or cuda[:i]."""
     seed: int = 0
@@ -186,7 +190,7 @@ def _envs(cmd: Envs) -> None:
 
 
 def _train(cmd: Train) -> None:
-    from ctp.config import preset, with_paths
+    from ctp.config import check_maze2d_switches, preset, with_paths
     from ctp.training.train import train
 
     cfg = preset(cmd.preset, cmd.env_id)
@@ -195,6 +199,11 @@ def _train(cmd: Train) -> None:
     if cmd.inverse_dynamics_data is not None:
         data = dataclasses.replace(cfg.data, inverse_dynamics_data=cmd.inverse_dynamics_data)
         cfg = dataclasses.replace(cfg, data=data)
+    for field in ("goal_inpainting", "join_timeouts"):
+        if getattr(cmd, field) is not None:
+            data = dataclasses.replace(cfg.data, **{field: getattr(cmd, field)})
+            cfg = dataclasses.replace(cfg, data=data)
+    check_maze2d_switches(cfg)
     cfg = dataclasses.replace(
         cfg, train=dataclasses.replace(cfg.train, device=cmd.device, seed=cmd.seed)
     )

@@ -35,7 +35,7 @@ class DataConfig:
     normalizer: Literal["minmax", "gaussian"] = "minmax"
     """State normalisation: min-max to [-1, 1] (EDM sigma_data 0.5) or Gaussian."""
     goal_inpainting: bool = False
-    """Also inpaint the last planned state (Diffuser's Maze2D goal convention); off in the paper."""
+    """Also inpaint the last planned state: the window's at training, the goal's when planning."""
     join_timeouts: bool = False
     """Join episodes cut by timeouts into one (Maze2D data is one continuous trajectory)."""
     paths: Literal["episodes", "goal_arrivals"] = "episodes"
@@ -176,7 +176,8 @@ def preset(name: str, env_id: str) -> RunConfig:
             horizon=task.horizon,
             stride=task.stride,
             gamma=task.gamma,
-            join_timeouts=task.domain == "maze2d",
+            # Maze2D plans to the goal: per-target episodes, last state inpainted (docs/choices.md).
+            goal_inpainting=task.domain == "maze2d",
         ),
         model=TransformerConfig(depth=task.depth),
         planner=PlannerConfig(steps=task.inference_steps),
@@ -196,7 +197,9 @@ def with_paths(cfg: RunConfig, paths: Literal["episodes", "goal_arrivals"]) -> R
     """Train on the episodes, or on DV's Maze2D goal-arrival paths with rewards r - 1 and gamma 1.
 
     The two come with their own critic targets: the task's discounted return of the raw rewards,
-    or DV's R_k = -(steps to the goal arrival) (docs/choices.md, "Maze2D training paths").
+    or DV's R_k = -(steps to the goal arrival) (docs/choices.md, "Maze2D training paths"), and
+    with their own goal handling: the presets' (on Maze2D the per-target episodes, last state
+    inpainted), or DV's (the joined trajectory, no goal input).
     """
     from ctp.envs.registry import get_task
 
@@ -205,13 +208,40 @@ def with_paths(cfg: RunConfig, paths: Literal["episodes", "goal_arrivals"]) -> R
         raise CTPError(
             f"goal_arrivals paths need Maze2D's 0/1 goal reward; {task.name} is a {task.domain} task"
         )
-    if paths == "goal_arrivals":
-        data = replace(cfg.data, paths=paths, reward_offset=-1.0, gamma=1.0)
-    elif paths == "episodes":
-        data = replace(cfg.data, paths=paths, reward_offset=0.0, gamma=task.gamma)
+    if paths == "goal_arrivals":  # DV's recipe: cut the joined trajectory, no goal input
+        data = replace(
+            cfg.data,
+            paths=paths,
+            reward_offset=-1.0,
+            gamma=1.0,
+            join_timeouts=True,
+            goal_inpainting=False,
+        )
+    elif paths == "episodes":  # the presets' data: on Maze2D, per-target and goal-inpainted
+        data = replace(
+            cfg.data,
+            paths=paths,
+            reward_offset=0.0,
+            gamma=task.gamma,
+            join_timeouts=False,
+            goal_inpainting=task.domain == "maze2d",
+        )
     else:
         raise CTPError(f"unknown paths {paths!r}; choose episodes or goal_arrivals")
     return replace(cfg, data=data)
+
+
+def check_maze2d_switches(cfg: RunConfig) -> None:
+    """Refuse, in one line, the data switches that only Maze2D's fixed goal gives a meaning to."""
+    from ctp.envs.registry import get_task
+
+    task = get_task(cfg.env_id)
+    if task.domain == "maze2d":
+        return
+    if cfg.data.paths == "goal_arrivals":
+        raise CTPError(f"data.paths goal_arrivals is for Maze2D only, not {task.name}")
+    if cfg.data.goal_inpainting:
+        raise CTPError(f"data.goal_inpainting is for Maze2D only, not {task.name}")
 
 
 def _cpu(base: RunConfig) -> RunConfig:

@@ -97,7 +97,7 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     ]
     assert [r["steps"] for r in report["evaluations"]["maze2d-umaze-v1"]] == [1, 20]
     assert (
-        "| maze2d-large-v1 | 130.0 ± 2.0 (n=150) | not run | not run | 140.0 ± 3.0 (n=150) | 216.7"
+        "| maze2d-large-v1, joined trajectory | 130.0 ± 2.0 (n=150) | not run | not run | 140.0 ± 3.0 (n=150) | 216.7"
         in md
     )
     assert "CTP-1 100.0 (n=150) vs paper Diffuser 113.9: missed by 13.9" in md
@@ -120,12 +120,21 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert "CPU, commit abcdef0, 2026-12-12: `benchmarks/maze2d.py --evals`" in md
     assert "| 15.0 | abcdef0 | CPU | 2026-12-12 |" in md  # commit, machine and date of a row
     assert (
-        "- maze2d-umaze-v1, diffusion 20: `ctp evaluate run --sampler diffusion --steps 20`" in md
+        "- maze2d-umaze-v1, joined trajectory, diffusion 20: `ctp evaluate run --sampler diffusion --steps 20`"
+        in md
     )
     assert (bench.RESULTS / "maze2d-score.png").stat().st_size > 0
-    assert "| maze2d-umaze-v1 | `tiny` preset | 32 / 1 | 32 / 15 | 12 x 8 @ 0.001 |" in md
-    assert "| maze2d-umaze-v1 | paper | 256 / 2 | 32 / 15 | 1,000,000 x 128 @ 0.0002 |" in md
-    assert "| maze2d-large-v1 | paper |" not in md  # no checkpoint folder, no training rows
+    assert (
+        "| maze2d-umaze-v1, joined trajectory | `tiny` preset | 32 / 1 | 32 / 15 | 12 x 8 @ 0.001 |"
+        in md
+    )
+    assert (
+        "| maze2d-umaze-v1, joined trajectory | paper | 256 / 2 | 32 / 15 | 1,000,000 x 128 @ 0.0002 |"
+        in md
+    )
+    assert (
+        "| maze2d-large-v1, joined trajectory | paper |" not in md
+    )  # no checkpoint folder, no training rows
     assert (bench.RESULTS / "maze2d-latency.png").stat().st_size > 0
 
 

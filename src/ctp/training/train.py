@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from ctp import distributed
-from ctp.config import DataConfig, RunConfig
+from ctp.config import DataConfig, RunConfig, check_maze2d_switches
 from ctp.data.episodes import OfflineDataset, goal_arrival_paths, join_timeout_episodes
 from ctp.data.loading import check_dims, load_dataset
 from ctp.data.normalize import GaussianNormalizer, MinMaxNormalizer
@@ -158,8 +158,7 @@ def train(
     if task.adapt_dataset is not None:
         dataset = task.adapt_dataset(dataset)
     check_dims(dataset, task.name, obs_dim=task.obs_dim, act_dim=task.act_dim)
-    if cfg.data.paths == "goal_arrivals" and task.domain != "maze2d":
-        raise CTPError(f"data.paths goal_arrivals is for Maze2D only, not {task.name}")
+    check_maze2d_switches(cfg)
     windows, id_windows = training_windows(cfg.data, dataset)
     obs_dim, act_dim = dataset.obs_dim, dataset.act_dim
 

@@ -7,6 +7,7 @@ import pytest
 
 from ctp.errors import CTPError
 from ctp.eval.latency import component_costs, measure_latency
+from ctp.eval.rollout import goal_states
 
 OBS = np.array([[1.0, 1.0, 0.0, 0.0], [3.0, 1.0, 0.1, -0.1], [3.0, 3.0, 0.0, 0.0]])
 
@@ -30,6 +31,24 @@ def test_measure_latency_counts_and_summarises_calls(fake_planner, pd_controller
         measure_latency(planner, OBS[0])
     with pytest.raises(CTPError, match="repeats"):
         measure_latency(planner, OBS, repeats=0)
+
+
+def test_measure_latency_plans_with_the_goals_it_is_given(fake_planner, pd_controller):
+    planner = fake_planner(pd_controller)
+    seen = []
+    real_plan = planner.plan
+
+    def recording_plan(obs, goals=None):
+        seen.append(goals)
+        return real_plan(obs, goals)
+
+    planner.plan = recording_plan
+    goals = goal_states(np.array([[1.0, 1.0]] * 3), OBS)
+    np.testing.assert_array_equal(goals, [[1.0, 1.0, 0.0, 0.0]] * 3)
+    assert measure_latency(planner, OBS, goals=goals, warmup=1, repeats=2)["goals"] is True
+    assert len(seen) == 3 and all(g is goals for g in seen)
+    assert measure_latency(planner, OBS, warmup=1, repeats=2)["goals"] is False
+    assert seen[-1] is None
 
 
 def test_measure_latency_on_a_real_planner(tiny_planner):

@@ -42,9 +42,15 @@ def _time(fn: Callable[[], object], device: torch.device, warmup: int, repeats: 
 
 
 def measure_latency(
-    planner: Any, observations: np.ndarray, *, warmup: int = 3, repeats: int = 20
+    planner: Any,
+    observations: np.ndarray,
+    *,
+    goals: np.ndarray | None = None,
+    warmup: int = 3,
+    repeats: int = 20,
 ) -> dict[str, Any]:
-    """Time `planner.plan(observations)` for observations (E, obs_dim).
+    """Time `planner.plan(observations, goals)` for observations (E, obs_dim) and optional goal
+    states (E, obs_dim), as a goal-inpainted run plans.
 
     Returns median_ms, p90_ms and mean_ms over `repeats` decisions after `warmup` ones, with
     the planner's sampler, steps, nfe_per_decision, candidates and the batch size E.
@@ -53,7 +59,7 @@ def measure_latency(
     if obs.ndim != 2:
         raise CTPError(f"observations must have shape (E, obs_dim), got {obs.shape}")
     device = torch.device(planner.device)
-    seconds = _time(lambda: planner.plan(obs), device, warmup, repeats)
+    seconds = _time(lambda: planner.plan(obs, goals), device, warmup, repeats)
     summary = latency_summary_ms(seconds)
     return {
         "sampler": planner.sampler,
@@ -61,6 +67,7 @@ def measure_latency(
         "nfe_per_decision": int(planner.nfe_per_decision),
         "candidates": int(planner.candidates),
         "envs": int(obs.shape[0]),
+        "goals": goals is not None,
         "repeats": repeats,
         "median_ms": summary["median"],
         "p90_ms": summary["p90"],

@@ -350,6 +350,14 @@ def merge_runs(parts: Sequence[EvalRun]) -> EvalRun:
     return merged
 
 
+def goal_states(goal_xy: np.ndarray, observations: np.ndarray) -> np.ndarray:
+    """Maze2D goal states to inpaint at H - 1: (E, 2) goal positions -> (E, obs_dim) states
+    (goal_row, goal_col, 0, 0), at rest, shaped like the observations (E, obs_dim)."""
+    goals = np.zeros_like(observations)
+    goals[:, :2] = goal_xy
+    return goals
+
+
 def _run_batch(
     planner: Any,
     pool: _Pool,
@@ -372,10 +380,7 @@ def _run_batch(
     active = np.arange(E) < k
     returns, succeeded = np.zeros(E), np.zeros(E, bool)
     first_reward = np.zeros(E, dtype=np.int64)  # (E,) 1-based step of the first reward > 0, 0: none
-    goals = None
-    if goal_inpainting:
-        goals = np.zeros_like(obs)  # (E, D): (goal_row, goal_col, 0, 0)
-        goals[:, :2] = pool.goals()
+    goals = goal_states(pool.goals(), obs) if goal_inpainting else None
     traces = {row: _Trace(i, [obs[row].copy()]) for row, i in enumerate(ids) if i < record}
     snapshot_steps = _snapshot_steps(task.max_episode_steps)
     unnormalize = planner.models.normalizers.states.unnormalize

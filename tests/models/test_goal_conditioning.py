@@ -15,6 +15,7 @@ from ctp.consistency.sampler import ctm_sample, ctm_times
 from ctp.diffusion.loss import EDMLoss
 from ctp.diffusion.precond import EDMConfig, EDMPrecond
 from ctp.diffusion.sampler import heun_sample
+from ctp.envs.maze2d import goal_state
 from ctp.errors import CTPError
 from ctp.nets.transformer import PlanTransformer, TransformerConfig
 from ctp.planning.planner import Planner
@@ -116,8 +117,25 @@ def test_planner_plans_end_at_the_given_goal(sampler):
     result = planner.plan(obs, goals)
     np.testing.assert_allclose(result.plans[:, -1], goals, atol=1e-5)
     np.testing.assert_allclose(result.plans[:, 0], obs, atol=1e-5)
-    free = planner.plan(obs)
-    assert not np.allclose(free.plans[:, -1], goals, atol=1e-2)
+    assert models.config.data.goal_inpainting  # Maze2D's default: without goals, the maze's own
+    default = planner.plan(obs)
+    np.testing.assert_allclose(default.plans[:, -1], [goal_state("maze2d-umaze-v1")] * 2, atol=1e-5)
+    assert not np.allclose(default.plans[:, -1], goals, atol=1e-2)
+    first_only = dataclasses.replace(
+        models,
+        config=dataclasses.replace(
+            models.config, data=dataclasses.replace(models.config.data, goal_inpainting=False)
+        ),
+    )
+    free = Planner(first_only, sampler=sampler, steps=2, candidates=3).plan(obs)
+    assert not np.allclose(free.plans[:, -1], default.plans[:, -1], atol=1e-2)
+
+
+def test_goal_state_is_the_maze_goal_at_rest():
+    np.testing.assert_array_equal(goal_state("maze2d-umaze-v1"), [1.0, 1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(goal_state("maze2d-large-v1")[2:], [0.0, 0.0])
+    with pytest.raises(CTPError, match="not a Maze2D task"):
+        goal_state("hopper-medium-v2")
 
 
 def test_cli_train_takes_the_goal_switches(capsys):

@@ -443,3 +443,11 @@ MAZE_OF_TASK = {
     "maze2d-medium-v1": "medium",
     "maze2d-large-v1": "large",
 }
+
+
+def goal_state(env_id: str) -> np.ndarray:
+    """(4,) float32, the task's fixed goal as a state at rest: (goal_row, goal_col, 0, 0), the
+    state a goal-inpainted plan ends in."""
+    if env_id not in MAZE_OF_TASK:
+        raise CTPError(f"{env_id!r} is not a Maze2D task; use one of {', '.join(MAZE_OF_TASK)}")
+    return np.r_[MAZES[MAZE_OF_TASK[env_id]].goal, 0.0, 0.0].astype(np.float32)

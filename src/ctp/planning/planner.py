@@ -140,6 +140,11 @@ class Planner:
         if self.candidates < 1:
             raise CTPError(f"candidates must be at least 1, got {self.candidates}")
         self.schedule = schedule or cfg.planner.schedule
+        self.goal = None  # (obs_dim,): the fixed goal a goal-inpainted Maze2D run plans to
+        if cfg.data.goal_inpainting:
+            from ctp.envs.maze2d import goal_state
+
+            self.goal = goal_state(cfg.env_id)
         self.device = torch.device(device)
         for part in ("teacher", "student", "inverse_dynamics", "critic"):
             module = getattr(models, part)
@@ -246,6 +251,8 @@ class Planner:
     ) -> PlanResult:
         """Plan for observations (E, obs_dim); optional goal states (E, obs_dim) inpainted at H - 1.
 
+        A run trained with the goal inpainted plans to its maze's fixed goal when `goals` is None.
+
         seeds: one int per row; when given, row e's candidate noise comes from its own generator
         seeded with seeds[e] (not from the planner's generator), so the row's plan does not
         depend on the other rows of the batch.
@@ -257,6 +264,8 @@ class Planner:
             raise CTPError(f"observations must have shape (E, {m.obs_dim}), got {obs.shape}")
         s = torch.as_tensor(m.normalizers.states.normalize(obs), device=self.device)  # (E, D)
         last = None
+        if goals is None and self.goal is not None:
+            goals = np.broadcast_to(self.goal, obs.shape)
         if goals is not None:
             last = torch.as_tensor(
                 m.normalizers.states.normalize(np.asarray(goals, np.float32)), device=self.device

@@ -263,9 +263,12 @@ def write_report() -> None:
         'with the critic fitted to -(steps to the goal) (docs/choices.md). Rows marked "goal',
         'inpainted" are trained on the per-target episodes of the data (each ends where the',
         "controller stops at its target and is repeat-padded from there) with every window's last",
-        "state inpainted, and plan with the maze's goal (zero velocity) inpainted at H - 1. The",
-        "others are trained on the dataset as one continuous trajectory. Except for the",
-        "goal-arrival rows the critic is fitted to the discounted sum of the sparse rewards.",
+        "state inpainted, and plan with the maze's goal (zero velocity) inpainted at H - 1: the",
+        "`cpu` preset's default planner, measured better than the others. The others are",
+        "trained on the dataset as one continuous trajectory. Except for the goal-arrival rows",
+        "the critic is fitted to the discounted sum of the sparse rewards. The latency races and",
+        "the 10-minute timing runs are on the joined-trajectory checkpoints; the goal-inpainted",
+        "ones run the same networks, with two more tensor writes per network evaluation.",
     ]
     lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
     lines += _training_table(list(all_results))

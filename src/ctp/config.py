@@ -187,7 +187,7 @@ def preset(name: str, env_id: str) -> RunConfig:
     if name == "cpu":
         return _cpu(base)
     if name == "demo":
-        return _demo(base)
+        return _demo(base, maze2d=task.domain == "maze2d")
     if name == "tiny":
         return _tiny(base)
     raise CTPError(f"unknown preset {name!r}; choose one of paper, cpu, demo, tiny")
@@ -198,8 +198,8 @@ def with_paths(cfg: RunConfig, paths: Literal["episodes", "goal_arrivals"]) -> R
 
     The two come with their own critic targets: the task's discounted return of the raw rewards,
     or DV's R_k = -(steps to the goal arrival) (docs/choices.md, "Maze2D training paths"), and
-    with their own goal handling: the presets' (on Maze2D the per-target episodes, last state
-    inpainted), or DV's (the joined trajectory, no goal input).
+    with their own goal handling: the preset's (on Maze2D the per-target episodes with the last
+    state inpainted, except in `demo`), or DV's (the joined trajectory, no goal input).
     """
     from ctp.envs.registry import get_task
 
@@ -217,14 +217,15 @@ def with_paths(cfg: RunConfig, paths: Literal["episodes", "goal_arrivals"]) -> R
             join_timeouts=True,
             goal_inpainting=False,
         )
-    elif paths == "episodes":  # the presets' data: on Maze2D, per-target and goal-inpainted
+    elif paths == "episodes":  # the preset's own goal handling
+        own = preset(cfg.preset, cfg.env_id).data
         data = replace(
             cfg.data,
             paths=paths,
             reward_offset=0.0,
             gamma=task.gamma,
-            join_timeouts=False,
-            goal_inpainting=task.domain == "maze2d",
+            join_timeouts=own.join_timeouts,
+            goal_inpainting=own.goal_inpainting,
         )
     else:
         raise CTPError(f"unknown paths {paths!r}; choose episodes or goal_arrivals")
@@ -262,10 +263,15 @@ def _cpu(base: RunConfig) -> RunConfig:
     )
 
 
-def _demo(base: RunConfig) -> RunConfig:
-    """About five minutes of training on 2 CPU cores, for `ctp demo` (docs/presets.md)."""
+def _demo(base: RunConfig, *, maze2d: bool) -> RunConfig:
+    """About five minutes of training on 2 CPU cores, for `ctp demo` (docs/presets.md).
+
+    At this budget the Maze2D planner keeps the first-state-only setting on the joined
+    trajectory: with the goal inpainted it scored far lower (docs/choices.md).
+    """
     return replace(
         base,
+        data=replace(base.data, goal_inpainting=False, join_timeouts=maze2d),
         model=replace(base.model, d_model=64),
         edm=replace(base.edm, high_noise_fraction=0.5),
         ctm=replace(CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=400),

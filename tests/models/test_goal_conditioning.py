@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from ctp.conditioning import Condition, free_mask
-from ctp.config import check_maze2d_switches, preset
+from ctp.config import check_maze2d_switches, preset, with_paths
 from ctp.consistency.precond import CTMPrecond
 from ctp.consistency.sampler import ctm_sample, ctm_times
 from ctp.diffusion.loss import EDMLoss
@@ -151,6 +151,9 @@ def test_cli_train_takes_the_goal_switches(capsys):
     main([*base, "--paths", "goal_arrivals", "--dry-run"])  # DV's recipe: joined, no goal input
     data = json.loads(capsys.readouterr().out)["data"]
     assert (data["goal_inpainting"], data["join_timeouts"]) == (False, True)
+    demo = preset("demo", "maze2d-umaze-v1")  # at the demo's budget the first state only
+    assert (demo.data.goal_inpainting, demo.data.join_timeouts) == (False, True)
+    assert with_paths(with_paths(demo, "goal_arrivals"), "episodes").data == demo.data
     hopper = json.loads(preset("cpu", "hopper-medium-v2").to_json())["data"]
     assert (hopper["goal_inpainting"], hopper["join_timeouts"]) == (False, False)
 

@@ -217,8 +217,9 @@ def with_paths(cfg: RunConfig, paths: Literal["episodes", "goal_arrivals"]) -> R
             join_timeouts=True,
             goal_inpainting=False,
         )
-    elif paths == "episodes":  # the preset's own goal handling
-        own = preset(cfg.preset, cfg.env_id).data
+    elif paths == "episodes":  # the preset's own goal handling (the paper's for other names)
+        known = cfg.preset in ("paper", "cpu", "demo", "tiny")
+        own = preset(cfg.preset if known else "paper", cfg.env_id).data
         data = replace(
             cfg.data,
             paths=paths,

@@ -157,7 +157,6 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
     """One decision, 1 environment x 50 candidates: CTP (1, 2 steps) vs diffusion (every K),
     with --latency-threads torch threads (the provenance's device names how many)."""
     from ctp.eval.latency import component_costs, measure_latency
-    from ctp.eval.rollout import goal_states
     from ctp.models import load_run
     from ctp.planning.planner import Planner
     from ctp.provenance import provenance
@@ -166,18 +165,15 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
     torch.set_num_threads(args.latency_threads or threads)
     try:
         models = load_run(run_dir, device=args.device)
-        env = _make(env_id)
-        obs = env.reset(seed=0)[0][None].astype(np.float32)  # (1, obs_dim)
-        goals = None  # (1, obs_dim): a goal-inpainted run plans with the goal given
-        if models.config.data.goal_inpainting:
-            goals = goal_states(np.asarray(env.unwrapped.goal)[None], obs)
+        # (1, obs_dim); a goal-inpainted run's planner inpaints the maze's goal itself
+        obs = _make(env_id).reset(seed=0)[0][None].astype(np.float32)
         rows = {}
         for name in PLAN:
             sampler, steps = _split(name)
             planner = Planner(
                 models, sampler=sampler, steps=steps, candidates=50, device=args.device
             )
-            rows[name] = measure_latency(planner, obs, goals=goals, warmup=3, repeats=10)
+            rows[name] = measure_latency(planner, obs, warmup=3, repeats=10)
         ctp = Planner(models, sampler="ctm", steps=1, candidates=50, device=args.device)
         c = component_costs(ctp, 1)["c"]
         return {
@@ -268,7 +264,7 @@ def write_report() -> None:
         "trained on the dataset as one continuous trajectory. Except for the goal-arrival rows",
         "the critic is fitted to the discounted sum of the sparse rewards. The latency races and",
         "the 10-minute timing runs are on the joined-trajectory checkpoints; the goal-inpainted",
-        "ones run the same networks, with two more tensor writes per network evaluation.",
+        "ones run the same networks, with the goal written into the plan beside the first state.",
     ]
     lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
     lines += _training_table(list(all_results))

@@ -33,7 +33,6 @@ def run_demo(
     from ctp.datagen.maze2d import generate_maze2d
     from ctp.envs.registry import get_task
     from ctp.eval.latency import measure_latency
-    from ctp.eval.rollout import goal_states
     from ctp.eval.workflow import evaluate_run
     from ctp.planning.planner import Planner
     from ctp.provenance import provenance
@@ -75,14 +74,11 @@ def run_demo(
     task = get_task(ENV_ID)
     env = task.make_env()
     obs = np.stack([env.reset(seed=seed + i)[0] for i in range(1)]).astype(np.float32)
-    goals = (
-        goal_states(np.asarray(env.unwrapped.goal)[None], obs) if cfg.data.goal_inpainting else None
-    )
     env.close()
     latency = {}
     for name, sampler, steps in (("ctp_1_step", "ctm", 1), ("diffusion_20_steps", "diffusion", 20)):
         planner = Planner.from_run(run_dir, device="cpu", sampler=sampler, steps=steps, seed=seed)
-        latency[name] = measure_latency(planner, obs, goals=goals, warmup=3, repeats=20)
+        latency[name] = measure_latency(planner, obs, warmup=3, repeats=20)
     ratio = latency["diffusion_20_steps"]["median_ms"] / latency["ctp_1_step"]["median_ms"]
     timings["total_s"] = time.perf_counter() - start
 

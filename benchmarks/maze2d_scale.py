@@ -1,0 +1,70 @@
+"""One Maze2D checkpoint set trained with a longer teacher: the benchmark's preset and training
+data (`benchmarks/maze2d.py`, `--paths`), only the teacher's step count changed.
+
+The teacher's EMA weights are kept every `--snapshot-every` steps under the run's `snapshots/`
+folder, so the plan check (`benchmarks/maze2d_plans.py --snapshots`) can follow how plan
+quality grows with the teacher's budget. Resumable like `ctp train`: re-run the same command.
+
+    python benchmarks/maze2d_scale.py --maze medium --teacher-steps 30000
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from maze2d import CHECKPOINTS, MAZES, RUNS, run_config, run_name
+
+
+def scaled_name(env_id: str, paths: str, teacher_steps: int) -> str:
+    """The run folder of `paths` with a teacher of `teacher_steps` steps."""
+    return f"{run_name(env_id, paths)}-teacher{teacher_steps}"
+
+
+def _snapshot(run_dir: Path) -> int:
+    """Copy the EMA teacher of the last checkpoint to snapshots/teacher-<step>.safetensors."""
+    from ctp.models import build_teacher, read_run_config
+    from ctp.training.checkpoint import load_state, save_weights
+
+    state = load_state(run_dir / "state" / "teacher.pt")
+    cfg, meta = read_run_config(run_dir)
+    teacher = build_teacher(cfg, int(meta["obs_dim"]))
+    teacher.load_state_dict(state["stage"]["modules"]["ema"])
+    step = int(state["step"])
+    save_weights(run_dir / "snapshots" / f"teacher-{step}.safetensors", teacher)
+    return step
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--maze", choices=list(MAZES), required=True)
+    parser.add_argument("--teacher-steps", type=int, required=True)
+    parser.add_argument("--snapshot-every", type=int, default=5_000)
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--paths", choices=list(RUNS), default="goal_inpainting")
+    parser.add_argument("--data-dir", type=Path, default=Path("data"))
+    args = parser.parse_args()
+    if args.teacher_steps < 1 or args.snapshot_every < 1:
+        parser.error("--teacher-steps and --snapshot-every must be positive")
+
+    from ctp.datagen.maze2d import generate_maze2d
+    from ctp.training.train import train
+
+    env_id = MAZES[args.maze]
+    cfg = run_config(args.preset, env_id, args.paths)
+    teacher = replace(cfg.train.teacher, steps=args.teacher_steps)
+    cfg = replace(cfg, train=replace(cfg.train, teacher=teacher))
+    dataset = args.data_dir / f"{env_id}.hdf5"
+    if not dataset.is_file():
+        generate_maze2d(env_id, dataset, seed=0, progress=True)
+    run_dir = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps)
+    while not (run_dir / "teacher.safetensors").is_file():
+        train(cfg, dataset, run_dir, stages=["teacher"], stop_after=args.snapshot_every)
+        print(f"{run_dir.name}: teacher snapshot at step {_snapshot(run_dir)}", flush=True)
+    train(cfg, dataset, run_dir)
+    print(f"{run_dir.name}: trained", flush=True)
+
+
+if __name__ == "__main__":
+    main()

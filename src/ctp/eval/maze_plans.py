@@ -1,0 +1,128 @@
+"""Maze2D plans checked against the maze's walls, without stepping an environment.
+
+A rollout pays one decision per environment step (300 to 800 per episode), so on two CPU cores
+the diffusion baseline's score is affordable on few episodes and few step counts. The planner's
+plans themselves are cheap to inspect: one decision per start state, N candidates each. This
+module samples the decision at start states drawn as D4RL's reset draws them and asks geometric
+questions of the plans, in D4RL's frame:
+
+* a plan state whose position lies in a wall cell (or off the grid) is impossible: the point
+  mass's centre never enters a wall;
+* a plan *crosses* a wall when the straight chord between two consecutive plan states (M
+  environment steps apart) passes through a wall cell. A real path bends, so a chord can clip an
+  inner corner on a feasible plan; `chord_crossings` on the dataset's own windows measures how
+  often (the false-alarm rate to read the planner's numbers against);
+* a chosen plan is *valid* when it crosses no wall and comes within the reward radius of the
+  goal somewhere (always true at its last state when the goal is inpainted at H - 1).
+
+This is a proxy for the planner's quality, not a score: the inverse dynamics and the receding
+horizon decide what the agent does with a plan.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ctp.envs.maze2d import GOAL_RADIUS, RESET_NOISE, RESET_VEL_STD, MazeLayout
+from ctp.errors import CTPError
+
+CHORD_POINTS = 8  # points per chord (end points included) tested against the walls
+
+
+def in_wall(q: np.ndarray, layout: MazeLayout) -> np.ndarray:
+    """(..., 2) D4RL-frame positions -> (...) bool: the position's cell is a wall or off the grid."""
+    cell = layout.cell_of(q)  # (..., 2)
+    rows, cols = cell[..., 0], cell[..., 1]
+    inside = (rows >= 0) & (rows < layout.height) & (cols >= 0) & (cols < layout.width)
+    walls = layout.walls
+    hit = np.ones(rows.shape, dtype=bool)
+    hit[inside] = walls[rows[inside], cols[inside]]
+    return hit
+
+
+def chords_in_wall(q: np.ndarray, layout: MazeLayout, points: int = CHORD_POINTS) -> np.ndarray:
+    """(..., H, 2) position sequences -> (...) bool: some point of a chord between consecutive
+    positions (`points` evenly spaced, ends included) lies in a wall or off the grid."""
+    if q.ndim < 2 or q.shape[-1] != 2 or q.shape[-2] < 2:
+        raise CTPError(f"positions must have shape (..., H >= 2, 2), got {q.shape}")
+    w = np.linspace(0.0, 1.0, points)[:, None]  # (P, 1)
+    a, b = q[..., :-1, None, :], q[..., 1:, None, :]  # (..., H - 1, 1, 2) each
+    dense = a + w * (b - a)  # (..., H - 1, P, 2)
+    return in_wall(dense, layout).any(axis=(-1, -2))
+
+
+def reset_states(layout: MazeLayout, count: int, seed: int = 0) -> np.ndarray:
+    """(count, 4) float32 start states as D4RL's reset draws them: a uniform free cell's integer
+    point + U(-0.1, 0.1) per coordinate, velocity ~ N(0, 0.1^2)."""
+    rng = np.random.default_rng(seed)
+    cells = layout.free_cells[rng.integers(len(layout.free_cells), size=count)]  # (count, 2)
+    q = cells + rng.uniform(-RESET_NOISE, RESET_NOISE, size=(count, 2))
+    v = rng.normal(0.0, RESET_VEL_STD, size=(count, 2))
+    return np.concatenate([q, v], axis=1).astype(np.float32)
+
+
+def chord_crossings(observations: np.ndarray, stride: int, horizon: int, layout: MazeLayout):
+    """Share of the dataset's own jump windows (s_k, s_{k+M}, ..., s_{k+(H-1)M}) of one
+    trajectory (T, obs_dim) whose chords cross a wall: the check's false-alarm rate on paths
+    that were driven, not sampled."""
+    span = stride * (horizon - 1)
+    if len(observations) <= span:
+        raise CTPError(f"trajectory of {len(observations)} steps is shorter than a window ({span})")
+    starts = np.arange(len(observations) - span)  # (K,)
+    index = starts[:, None] + stride * np.arange(horizon)[None]  # (K, H)
+    q = np.asarray(observations)[index, :2]  # (K, H, 2)
+    return float(chords_in_wall(q, layout).mean())
+
+
+def check_plans(
+    planner: Any, layout: MazeLayout, starts: np.ndarray, *, batch: int = 20, seed: int = 0
+) -> dict[str, Any]:
+    """Plan once from each start state (S, obs_dim), `batch` at a time with per-start seeds, and
+    measure the candidates and the critic's choices against the walls.
+
+    Returns shares over all candidates (states in a wall, excluding the given first and goal
+    states; plans with a state in a wall; plans whose chords cross a wall), over the chosen
+    plans (chords crossing a wall; valid: no crossing and within GOAL_RADIUS of the goal), the
+    median first index of a chosen plan within GOAL_RADIUS of the goal (reaching plans only),
+    and the planner's sampler, steps, NFE, candidate count and the number of starts.
+    """
+    starts = np.asarray(starts, dtype=np.float32)
+    if starts.ndim != 2 or len(starts) == 0:
+        raise CTPError(f"start states must have shape (S >= 1, obs_dim), got {starts.shape}")
+    goal = layout.goal  # (2,)
+    inner = slice(1, -1) if planner.goal is not None else slice(1, None)  # states sampled freely
+    state_hits, plan_hits, chord_hits, chosen_chords, reaches, arrivals = [], [], [], [], [], []
+    for lo in range(0, len(starts), batch):
+        obs = starts[lo : lo + batch]  # (E, obs_dim)
+        seeds = [seed * 1_000_003 + lo + e for e in range(len(obs))]
+        result = planner.plan(obs, seeds=seeds)
+        E, N, H, D = result.candidates.shape
+        flat = result.candidates.reshape(E * N * H, D).cpu().numpy()
+        q = planner.models.normalizers.states.unnormalize(flat)[:, :2].reshape(E, N, H, 2)
+        inside = in_wall(q[:, :, inner], layout)  # (E, N, H')
+        state_hits.append(inside.reshape(-1))
+        plan_hits.append(inside.any(axis=-1).reshape(-1))
+        chord_hits.append(chords_in_wall(q, layout).reshape(-1))  # (E * N,)
+        chosen = result.plans[:, :, :2]  # (E, H, 2) raw
+        chosen_chords.append(chords_in_wall(chosen, layout))  # (E,)
+        near = np.linalg.norm(chosen - goal, axis=-1) <= GOAL_RADIUS  # (E, H)
+        reaches.append(near.any(axis=-1))
+        arrivals.extend(int(np.argmax(row)) for row in near if row.any())
+    crossing, reach = np.concatenate(chosen_chords), np.concatenate(reaches)
+    return {
+        "sampler": planner.sampler,
+        "steps": planner.steps,
+        "nfe_per_decision": planner.nfe_per_decision,
+        "candidates": planner.candidates,
+        "starts": len(starts),
+        "goal_inpainted": planner.goal is not None,
+        "state_in_wall": float(np.concatenate(state_hits).mean()),
+        "plan_in_wall": float(np.concatenate(plan_hits).mean()),
+        "plan_crosses_wall": float(np.concatenate(chord_hits).mean()),
+        "chosen_crosses_wall": float(crossing.mean()),
+        "chosen_reaches_goal": float(reach.mean()),
+        "chosen_valid": float((~crossing & reach).mean()),
+        "chosen_first_goal_index": float(np.median(arrivals)) if arrivals else None,
+    }

@@ -8,7 +8,8 @@ the share of candidates and of the critic's choices whose path passes through a 
 with diffusion K = `--snapshot-steps`, borrowing the critic and inverse dynamics of its base set
 when the run has none yet, to show how plan quality follows the teacher's budget. The dataset's
 own jump windows give the chord check's false-alarm rate. One JSON per check under
-benchmarks/results/maze2d-plans/; the tables in benchmarks/results/maze2d-plans.md.
+benchmarks/results/maze2d-plans/; the tables in benchmarks/results/maze2d-plans.md, the share
+of valid chosen plans against steps in maze2d-plans.png.
 
     python benchmarks/maze2d_plans.py --mazes umaze medium large --paths goal_inpainting joined
     python benchmarks/maze2d_plans.py --mazes medium --snapshots maze2d-medium-v1-goal_inpainting-teacher30000
@@ -28,6 +29,7 @@ from maze2d import CHECKPOINTS, MAZES, PLAN, RESULTS, RUNS, _split, run_name
 
 OUT = RESULTS / "maze2d-plans"
 REPORT = RESULTS / "maze2d-plans.md"
+FIGURE = RESULTS / "maze2d-plans.png"
 _SNAPSHOT = re.compile(r"teacher-(\d+)\.safetensors$")
 
 
@@ -112,6 +114,11 @@ def _pct(x: float | None) -> str:
     return "–" if x is None else f"{100 * x:.0f} %"
 
 
+def _goal_index(r: dict) -> str:
+    index = r["chosen_first_goal_index"]
+    return "–" if index is None else f"{index:g}"
+
+
 def write_report() -> None:
     rows = [json.loads(p.read_text()) for p in sorted(OUT.glob("*.json"))]
     plain = [r for r in rows if "sampler" in r and "teacher_steps" not in r]
@@ -126,20 +133,23 @@ def write_report() -> None:
         "with its command, git commit, machine and date). One decision from each start state",
         "(D4RL's reset draws, the same for every row), 50 candidates each. *Through walls*: a",
         "chord between consecutive plan states (15 environment steps apart) passes through a wall",
-        "cell. *Valid*: the critic's chosen plan passes through no wall and comes within 0.5 of",
-        "the goal. A proxy for plan quality, not a score (docs/choices.md, 'Maze2D plans').",
+        "cell. The *first jump* is the chord from the start to plan state 1, the pair the inverse",
+        "dynamics acts on. *Valid*: the critic's chosen plan passes through no wall and comes",
+        "within 0.5 of the goal; *first goal index*: the median plan index where it first does.",
+        "A proxy for plan quality, not a score (docs/choices.md, 'Maze2D plans, checked').",
         "",
         "| run | planner | NFE | starts | states in walls | candidates through walls "
-        "| chosen through walls | chosen valid | first goal index |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| chosen through walls | chosen's first jump through a wall | chosen valid "
+        "| first goal index |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in plain:
         planner = "CTP" if r["sampler"] == "ctm" else "diffusion (Heun)"
         lines.append(
             f"| {r['run']} | {planner} {r['steps']} | {r['nfe_per_decision']} | {r['starts']} "
             f"| {_pct(r['state_in_wall'])} | {_pct(r['plan_crosses_wall'])} "
-            f"| {_pct(r['chosen_crosses_wall'])} | {_pct(r['chosen_valid'])} "
-            f"| {r['chosen_first_goal_index'] if r['chosen_first_goal_index'] is not None else '–'} |"
+            f"| {_pct(r['chosen_crosses_wall'])} | {_pct(r['chosen_first_jump_crosses_wall'])} "
+            f"| {_pct(r['chosen_valid'])} | {_goal_index(r)} |"
         )
     if snaps:
         snaps.sort(key=lambda r: (r["run"], r["teacher_steps"]))
@@ -151,13 +161,15 @@ def write_report() -> None:
             "data, only the teacher's step count raised), each planned with diffusion (Heun) at",
             "the steps shown; critic and inverse dynamics from the run named.",
             "",
-            "| run | teacher steps | planner | chosen through walls | chosen valid | heads from |",
-            "|---|---|---|---|---|---|",
+            "| run | teacher steps | planner | candidates through walls | chosen through walls "
+            "| chosen's first jump through a wall | chosen valid | heads from |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for r in snaps:
             lines.append(
                 f"| {r['run']} | {r['teacher_steps']} | diffusion {r['steps']} "
-                f"| {_pct(r['chosen_crosses_wall'])} | {_pct(r['chosen_valid'])} "
+                f"| {_pct(r['plan_crosses_wall'])} | {_pct(r['chosen_crosses_wall'])} "
+                f"| {_pct(r['chosen_first_jump_crosses_wall'])} | {_pct(r['chosen_valid'])} "
                 f"| {r['heads_from']} |"
             )
     if chords:
@@ -175,6 +187,40 @@ def write_report() -> None:
             f"Dates: {dates[0]} to {dates[-1]}.",
         ]
     REPORT.write_text("\n".join(lines) + "\n")
+    if plain:
+        _plot(plain)
+
+
+def _plot(rows: list[dict]) -> None:
+    """Share of valid chosen plans against steps, one panel per maze, both samplers per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = sorted({r["env"] for r in rows}, key=list(MAZES.values()).index)
+    fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.6), squeeze=False)
+    for ax, env_id in zip(axes[0], envs, strict=True):
+        for run in sorted({r["run"] for r in rows if r["env"] == env_id}):
+            for sampler, marker in (("ctm", "o"), ("diffusion", "s")):
+                mine = sorted(
+                    (r for r in rows if r["run"] == run and r["sampler"] == sampler),
+                    key=lambda r: r["steps"],
+                )
+                if mine:
+                    xs = [r["steps"] for r in mine]
+                    ys = [100 * r["chosen_valid"] for r in mine]
+                    label = f"{run.removeprefix(env_id) or '-joined'} {sampler}"
+                    ax.plot(xs, ys, marker=marker, label=label.lstrip("-"))
+        ax.set_xscale("log")
+        ax.set_ylim(-5, 105)
+        ax.set_title(env_id, fontsize=9)
+        ax.set_xlabel("denoising steps (CTM jumps or Heun steps K)")
+        ax.set_ylabel("chosen plans valid (%)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(FIGURE, dpi=120)
+    plt.close(fig)
 
 
 def main() -> None:

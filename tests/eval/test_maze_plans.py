@@ -33,8 +33,10 @@ def test_a_chord_through_a_wall_is_caught_between_free_end_points():
     straight = np.array([[1.0, 1.0], [3.0, 1.0]])  # goal cell to (3, 1), through wall (2, 1)
     around = np.array([[1.0, 1.0], [1.0, 3.0], [3.0, 3.0], [3.0, 1.0]])  # along the U
     assert not in_wall(straight, UMAZE).any()
-    assert chords_in_wall(np.stack([straight, straight]), UMAZE).tolist() == [True, True]
-    assert not chords_in_wall(around, UMAZE)
+    assert chords_in_wall(np.stack([straight, straight]), UMAZE).tolist() == [[True], [True]]
+    assert chords_in_wall(around, UMAZE).tolist() == [False, False, False]
+    back = np.concatenate([around, straight[::-1]])  # (3, 1) -> (1, 1) is chord 4
+    assert chords_in_wall(back, UMAZE).tolist() == [False, False, False, False, True]
     with pytest.raises(CTPError, match="positions must have shape"):
         chords_in_wall(np.zeros((1, 2)), UMAZE)
 
@@ -110,10 +112,12 @@ def test_check_plans_counts_candidates_and_choices(goal):
     assert r["state_in_wall"] == pytest.approx(1 / (2 * free_states))
     assert r["plan_in_wall"] == r["plan_crosses_wall"] == 0.5
     assert r["chosen_crosses_wall"] == 0.0 and r["chosen_valid"] == 1.0
+    assert r["chosen_first_jump_crosses_wall"] == 0.0
     assert r["chosen_first_goal_index"] == 3.0 and r["starts"] == 5
     assert r["goal_inpainted"] is (goal is not None)
     wrong = check_plans(ScriptedPlanner(best=0, goal=goal), UMAZE, starts)
     assert wrong["chosen_crosses_wall"] == 1.0 and wrong["chosen_valid"] == 0.0
+    assert wrong["chosen_first_jump_crosses_wall"] == 1.0
     assert wrong["chosen_reaches_goal"] == 1.0 and wrong["chosen_first_goal_index"] == 2.0
 
 

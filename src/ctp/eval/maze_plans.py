@@ -43,14 +43,14 @@ def in_wall(q: np.ndarray, layout: MazeLayout) -> np.ndarray:
 
 
 def chords_in_wall(q: np.ndarray, layout: MazeLayout, points: int = CHORD_POINTS) -> np.ndarray:
-    """(..., H, 2) position sequences -> (...) bool: some point of a chord between consecutive
-    positions (`points` evenly spaced, ends included) lies in a wall or off the grid."""
+    """(..., H, 2) position sequences -> (..., H - 1) bool: chord j, from position j to j + 1,
+    has a point (of `points` evenly spaced, ends included) in a wall or off the grid."""
     if q.ndim < 2 or q.shape[-1] != 2 or q.shape[-2] < 2:
         raise CTPError(f"positions must have shape (..., H >= 2, 2), got {q.shape}")
     w = np.linspace(0.0, 1.0, points)[:, None]  # (P, 1)
     a, b = q[..., :-1, None, :], q[..., 1:, None, :]  # (..., H - 1, 1, 2) each
     dense = a + w * (b - a)  # (..., H - 1, P, 2)
-    return in_wall(dense, layout).any(axis=(-1, -2))
+    return in_wall(dense, layout).any(axis=-1)
 
 
 def reset_states(layout: MazeLayout, count: int, seed: int = 0) -> np.ndarray:
@@ -73,7 +73,7 @@ def chord_crossings(observations: np.ndarray, stride: int, horizon: int, layout:
     starts = np.arange(len(observations) - span)  # (K,)
     index = starts[:, None] + stride * np.arange(horizon)[None]  # (K, H)
     q = np.asarray(observations)[index, :2]  # (K, H, 2)
-    return float(chords_in_wall(q, layout).mean())
+    return float(chords_in_wall(q, layout).any(axis=-1).mean())
 
 
 def check_plans(
@@ -93,7 +93,8 @@ def check_plans(
         raise CTPError(f"start states must have shape (S >= 1, obs_dim), got {starts.shape}")
     goal = layout.goal  # (2,)
     inner = slice(1, -1) if planner.goal is not None else slice(1, None)  # states sampled freely
-    state_hits, plan_hits, chord_hits, chosen_chords, reaches, arrivals = [], [], [], [], [], []
+    state_hits, plan_hits, chord_hits, chosen_chords, first_jumps = [], [], [], [], []
+    reaches, arrivals = [], []
     for lo in range(0, len(starts), batch):
         obs = starts[lo : lo + batch]  # (E, obs_dim)
         seeds = [seed * 1_000_003 + lo + e for e in range(len(obs))]
@@ -104,9 +105,11 @@ def check_plans(
         inside = in_wall(q[:, :, inner], layout)  # (E, N, H')
         state_hits.append(inside.reshape(-1))
         plan_hits.append(inside.any(axis=-1).reshape(-1))
-        chord_hits.append(chords_in_wall(q, layout).reshape(-1))  # (E * N,)
+        chord_hits.append(chords_in_wall(q, layout).any(axis=-1).reshape(-1))  # (E * N,)
         chosen = result.plans[:, :, :2]  # (E, H, 2) raw
-        chosen_chords.append(chords_in_wall(chosen, layout))  # (E,)
+        chords = chords_in_wall(chosen, layout)  # (E, H - 1)
+        chosen_chords.append(chords.any(axis=-1))
+        first_jumps.append(chords[:, 0])
         near = np.linalg.norm(chosen - goal, axis=-1) <= GOAL_RADIUS  # (E, H)
         reaches.append(near.any(axis=-1))
         arrivals.extend(int(np.argmax(row)) for row in near if row.any())
@@ -122,6 +125,7 @@ def check_plans(
         "plan_in_wall": float(np.concatenate(plan_hits).mean()),
         "plan_crosses_wall": float(np.concatenate(chord_hits).mean()),
         "chosen_crosses_wall": float(crossing.mean()),
+        "chosen_first_jump_crosses_wall": float(np.concatenate(first_jumps).mean()),
         "chosen_reaches_goal": float(reach.mean()),
         "chosen_valid": float((~crossing & reach).mean()),
         "chosen_first_goal_index": float(np.median(arrivals)) if arrivals else None,

@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -46,6 +47,7 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 }
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
+TEACHER_SUFFIX = re.compile(r"-teacher(\d+)$")  # a run with a longer teacher (maze2d_scale.py)
 # Training data of a set of checkpoints -> (run-name suffix, label, DataConfig fields); `paths`
 # goes through `with_paths`, which also sets what that choice implies. The first is the
 # presets' default (docs/choices.md); the others are the alternatives measured against it.
@@ -90,8 +92,13 @@ def _env(name: str) -> str:
 
 
 def _label(name: str) -> str:
-    suffix = name.removeprefix(_env(name))
-    return _env(name) + next(label for s, label, *_ in RUNS.values() if s == suffix)
+    """The row label of a run: its maze and training data, and a longer teacher's step count
+    (`-teacher<steps>`, benchmarks/maze2d_scale.py)."""
+    longer = TEACHER_SUFFIX.search(name)
+    base = name[: longer.start()] if longer else name
+    suffix = base.removeprefix(_env(base))
+    label = _env(base) + next(label for s, label, *_ in RUNS.values() if s == suffix)
+    return label + (f", teacher {int(longer.group(1)):,} steps" if longer else "")
 
 
 def _split(name: str) -> tuple[str, int]:
@@ -212,14 +219,19 @@ def collect() -> tuple[dict, dict]:
     evaluations, races = {}, {}
     for paths in RUNS:
         for env_id in MAZES.values():
-            name = run_name(env_id, paths)
-            rows = [OUT / f"{name}-{evaluation}.json" for evaluation in PLAN]
-            rows = [json.loads(path.read_text()) for path in rows if path.is_file()]
-            if rows:
-                evaluations[name] = rows
-            race = OUT / f"{name}-latency.json"
-            if race.is_file():
-                races[name] = json.loads(race.read_text())
+            base = run_name(env_id, paths)
+            pattern = re.compile(re.escape(base) + r"-teacher\d+")
+            longer = {
+                m.group(0) for p in OUT.glob(f"{base}-teacher*") if (m := pattern.match(p.name))
+            }
+            for name in [base, *sorted(longer, key=lambda n: int(TEACHER_SUFFIX.search(n)[1]))]:
+                rows = [OUT / f"{name}-{evaluation}.json" for evaluation in PLAN]
+                rows = [json.loads(path.read_text()) for path in rows if path.is_file()]
+                if rows:
+                    evaluations[name] = rows
+                race = OUT / f"{name}-latency.json"
+                if race.is_file():
+                    races[name] = json.loads(race.read_text())
     return evaluations, races
 
 

@@ -202,7 +202,7 @@ def _plot(rows: list[dict]) -> None:
     fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.6), squeeze=False)
     for ax, env_id in zip(axes[0], envs, strict=True):
         for run in sorted({r["run"] for r in rows if r["env"] == env_id}):
-            for sampler, marker in (("ctm", "o"), ("diffusion", "s")):
+            for sampler, marker, name in (("ctm", "o", "CTP"), ("diffusion", "s", "diffusion")):
                 mine = sorted(
                     (r for r in rows if r["run"] == run and r["sampler"] == sampler),
                     key=lambda r: r["steps"],
@@ -210,9 +210,10 @@ def _plot(rows: list[dict]) -> None:
                 if mine:
                     xs = [r["steps"] for r in mine]
                     ys = [100 * r["chosen_valid"] for r in mine]
-                    label = f"{run.removeprefix(env_id) or '-joined'} {sampler}"
-                    ax.plot(xs, ys, marker=marker, label=label.lstrip("-"))
+                    label = f"{name}, {(run.removeprefix(env_id) or '-joined').lstrip('-')}"
+                    ax.plot(xs, ys, marker=marker, label=label)
         ax.set_xscale("log")
+        ax.set_xticks([1, 2, 5, 10, 20, 40], labels=["1", "2", "5", "10", "20", "40"])
         ax.set_ylim(-5, 105)
         ax.set_title(env_id, fontsize=9)
         ax.set_xlabel("denoising steps (CTM jumps or Heun steps K)")

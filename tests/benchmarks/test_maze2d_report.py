@@ -144,3 +144,24 @@ def test_a_met_latency_target_says_so(bench):
     md = (bench.RESULTS / "maze2d.md").read_text()
     assert "latency ratio 38.0x (target >= 30x and >= 90 % of 35.5x: met); CTP-1 10.0 ms" in md
     assert "(target <= 15 ms: met)" in md
+
+
+def test_runs_with_a_longer_teacher_get_their_own_rows(bench):
+    base = "maze2d-medium-v1-goal_inpainting"
+    _put(bench, f"{base}-ctm-1", _evaluation("ctm", 1, 20.0, 150, 900.0))
+    _put(bench, f"{base}-teacher30000-ctm-1", _evaluation("ctm", 1, 60.0, 150, 900.0))
+    _put(bench, f"{base}-teacher5000-ctm-1", _evaluation("ctm", 1, 10.0, 150, 900.0))
+    _put(bench, "maze2d-medium-v1-ctm-1", _evaluation("ctm", 1, 15.0, 150, 900.0))
+    bench.write_report()
+    report = json.loads((bench.RESULTS / "maze2d.json").read_text())
+    assert list(report["evaluations"]) == [
+        base,
+        f"{base}-teacher5000",
+        f"{base}-teacher30000",
+        "maze2d-medium-v1",
+    ]
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    label = "maze2d-medium-v1, per-target episodes, goal inpainted at H-1, teacher 30,000 steps"
+    assert f"| {label} | 60.0 ± 2.0 (n=150) |" in md
+    assert f"- {label}: CTP-1 60.0 (n=150) vs paper Diffuser 121.5: missed by 61.5" in md
+    assert bench._label(f"{base}-teacher5000").endswith("H-1, teacher 5,000 steps")

@@ -13,6 +13,7 @@ of valid chosen plans against steps in maze2d-plans.png.
 
     python benchmarks/maze2d_plans.py --mazes umaze medium large --paths goal_inpainting joined
     python benchmarks/maze2d_plans.py --mazes medium --snapshots maze2d-medium-v1-goal_inpainting-teacher30000
+    python benchmarks/maze2d_plans.py --mazes medium --runs maze2d-medium-v1-goal_inpainting-teacher30000
     python benchmarks/maze2d_plans.py --report-only
 """
 
@@ -230,6 +231,7 @@ def main() -> None:
     parser.add_argument("--paths", nargs="+", choices=list(RUNS), default=["goal_inpainting"])
     parser.add_argument("--evals", nargs="*", choices=PLAN, default=PLAN)
     parser.add_argument("--starts", type=int, default=60, help="start states per check")
+    parser.add_argument("--runs", nargs="+", help="run folder names (instead of --paths)")
     parser.add_argument("--snapshots", help="a benchmarks/maze2d_scale.py run folder name")
     parser.add_argument("--snapshot-steps", type=int, default=20, help="diffusion K")
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
@@ -249,8 +251,11 @@ def main() -> None:
                 base = args.snapshots.split("-teacher")[0]
                 check_snapshots(args.snapshots, base, env_id, args.snapshot_steps, starts)
                 continue
-            for paths in args.paths:
-                check_run(run_name(env_id, paths), env_id, args.evals, starts)
+            names = [run_name(env_id, paths) for paths in args.paths]
+            if args.runs:
+                names = [name for name in args.runs if name.startswith(env_id)]
+            for name in names:
+                check_run(name, env_id, args.evals, starts)
     write_report()
 
 

@@ -277,6 +277,9 @@ def write_report() -> None:
         "the critic is fitted to the discounted sum of the sparse rewards. The latency races and",
         "the 10-minute timing runs are on the joined-trajectory checkpoints; the goal-inpainted",
         "ones run the same networks, with the goal written into the plan beside the first state.",
+        'A row ending "teacher N steps" is that set retrained with only the teacher\'s step count',
+        "changed (`benchmarks/maze2d_scale.py`). `maze2d-plans.md` checks the plans of these",
+        "checkpoints against the maze's walls without a rollout, for every sampler setting.",
     ]
     lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
     lines += _training_table(list(all_results))

@@ -84,7 +84,8 @@ def check_plans(
 
     Returns shares over all candidates (states in a wall, excluding the given first and goal
     states; plans with a state in a wall; plans whose chords cross a wall), over the chosen
-    plans (chords crossing a wall; valid: no crossing and within GOAL_RADIUS of the goal), the
+    plans (chords crossing a wall; the first chord, s to plan[1], which the inverse dynamics
+    acts on, crossing one; valid: no crossing and within GOAL_RADIUS of the goal), the
     median first index of a chosen plan within GOAL_RADIUS of the goal (reaching plans only),
     and the planner's sampler, steps, NFE, candidate count and the number of starts.
     """

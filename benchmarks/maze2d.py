@@ -47,7 +47,8 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 }
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
-TEACHER_SUFFIX = re.compile(r"-teacher(\d+)$")  # a run with a longer teacher (maze2d_scale.py)
+# A run with a longer teacher, and maybe inverse dynamics (maze2d_scale.py): -teacher<T>[-id<I>]
+TEACHER_SUFFIX = re.compile(r"-teacher(\d+)(?:-id(\d+))?$")
 # Training data of a set of checkpoints -> (run-name suffix, label, DataConfig fields); `paths`
 # goes through `with_paths`, which also sets what that choice implies. The first is the
 # presets' default (docs/choices.md); the others are the alternatives measured against it.
@@ -98,7 +99,10 @@ def _label(name: str) -> str:
     base = name[: longer.start()] if longer else name
     suffix = base.removeprefix(_env(base))
     label = _env(base) + next(label for s, label, *_ in RUNS.values() if s == suffix)
-    return label + (f", teacher {int(longer.group(1)):,} steps" if longer else "")
+    if longer is None:
+        return label
+    label += f", teacher {int(longer.group(1)):,} steps"
+    return label + (f", inverse dynamics {int(longer.group(2)):,} steps" if longer[2] else "")
 
 
 def _split(name: str) -> tuple[str, int]:
@@ -213,6 +217,12 @@ def _cell(by: dict, key: tuple, score: str = "normalized_score") -> str:
     return _fmt(by[key][score]) + f" (n={by[key]['episodes']})"
 
 
+def _budgets(name: str) -> tuple[int, int]:
+    """(teacher steps, inverse-dynamics steps or 0) of a run with a longer teacher."""
+    m = TEACHER_SUFFIX.search(name)
+    return int(m[1]), int(m[2] or 0)
+
+
 def collect() -> tuple[dict, dict]:
     """Every evaluation and latency race on disk, keyed by run name (`run_name`):
     ({run: [results in PLAN order]}, {run: race})."""
@@ -220,11 +230,13 @@ def collect() -> tuple[dict, dict]:
     for paths in RUNS:
         for env_id in MAZES.values():
             base = run_name(env_id, paths)
-            pattern = re.compile(re.escape(base) + r"-teacher\d+")
+            pattern = re.compile(
+                re.escape(base) + r"-teacher\d+(-id\d+)?(?=-(ctm|diffusion|latency))"
+            )
             longer = {
                 m.group(0) for p in OUT.glob(f"{base}-teacher*") if (m := pattern.match(p.name))
             }
-            for name in [base, *sorted(longer, key=lambda n: int(TEACHER_SUFFIX.search(n)[1]))]:
+            for name in [base, *sorted(longer, key=_budgets)]:
                 rows = [OUT / f"{name}-{evaluation}.json" for evaluation in PLAN]
                 rows = [json.loads(path.read_text()) for path in rows if path.is_file()]
                 if rows:

@@ -17,9 +17,24 @@ from pathlib import Path
 from maze2d import CHECKPOINTS, MAZES, RUNS, run_config, run_name
 
 
-def scaled_name(env_id: str, paths: str, teacher_steps: int) -> str:
-    """The run folder of `paths` with a teacher of `teacher_steps` steps."""
-    return f"{run_name(env_id, paths)}-teacher{teacher_steps}"
+def scaled_name(env_id: str, paths: str, teacher_steps: int, id_steps: int | None = None) -> str:
+    """The run folder of `paths` with a teacher of `teacher_steps` steps (and an inverse
+    dynamics of `id_steps` steps, when given)."""
+    name = f"{run_name(env_id, paths)}-teacher{teacher_steps}"
+    return name if id_steps is None else f"{name}-id{id_steps}"
+
+
+def _reuse(source: Path, run_dir: Path) -> None:
+    """Start run_dir from the finished teacher, student and critic of `source` (same data and
+    normalisers; none of them depends on the inverse dynamics)."""
+    import shutil
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name in ("normalizers.json", "teacher.safetensors", "student.safetensors"):
+        if not (run_dir / name).is_file():
+            shutil.copy(source / name, run_dir / name)
+    if not (run_dir / "critic.safetensors").is_file():
+        shutil.copy(source / "critic.safetensors", run_dir / "critic.safetensors")
 
 
 def _snapshot(run_dir: Path) -> int:
@@ -41,6 +56,12 @@ def main() -> None:
     parser.add_argument("--maze", choices=list(MAZES), required=True)
     parser.add_argument("--teacher-steps", type=int, required=True)
     parser.add_argument("--snapshot-every", type=int, default=5_000)
+    parser.add_argument(
+        "--inverse-dynamics-steps",
+        type=int,
+        help="also change the inverse dynamics' steps; the other stages are copied from the "
+        "run with the same teacher steps, which must be trained",
+    )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--paths", choices=list(RUNS), default="goal_inpainting")
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
@@ -55,10 +76,19 @@ def main() -> None:
     cfg = run_config(args.preset, env_id, args.paths)
     teacher = replace(cfg.train.teacher, steps=args.teacher_steps)
     cfg = replace(cfg, train=replace(cfg.train, teacher=teacher))
+    id_steps = args.inverse_dynamics_steps
+    if id_steps is not None:
+        inverse_dynamics = replace(cfg.train.inverse_dynamics, steps=id_steps)
+        cfg = replace(cfg, train=replace(cfg.train, inverse_dynamics=inverse_dynamics))
     dataset = args.data_dir / f"{env_id}.hdf5"
     if not dataset.is_file():
         generate_maze2d(env_id, dataset, seed=0, progress=True)
-    run_dir = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps)
+    run_dir = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps, id_steps)
+    if id_steps is not None:
+        source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps)
+        if not (source / "critic.safetensors").is_file():
+            parser.error(f"{source} is not trained: run without --inverse-dynamics-steps first")
+        _reuse(source, run_dir)
     while not (run_dir / "teacher.safetensors").is_file():
         train(cfg, dataset, run_dir, stages=["teacher"], stop_after=args.snapshot_every)
         print(f"{run_dir.name}: teacher snapshot at step {_snapshot(run_dir)}", flush=True)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from maze2d import CHECKPOINTS, MAZES, PLAN, RESULTS, RUNS, _split, run_name
+from maze2d import CHECKPOINTS, MAZES, PLAN, RESULTS, RUNS, _split, _write, run_name
 
 OUT = RESULTS / "maze2d-plans"
 REPORT = RESULTS / "maze2d-plans.md"
@@ -40,11 +40,9 @@ def _layout(env_id: str):
     return maze2d.MAZES[maze2d.MAZE_OF_TASK[env_id]]
 
 
-def _write(path: Path, obj: dict) -> None:
+def _write_json(path: Path, obj: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
-    tmp.replace(path)
+    _write(path, json.dumps(obj, indent=2))
 
 
 def _check(models, env_id: str, sampler: str, steps: int, starts: np.ndarray) -> dict:
@@ -66,7 +64,7 @@ def check_run(name: str, env_id: str, evals: list[str], starts: np.ndarray) -> N
             continue
         sampler, steps = _split(evaluation)
         r = _check(models, env_id, sampler, steps, starts) | {"run": name}
-        _write(out, r)
+        _write_json(out, r)
         print(f"{name} {evaluation}: valid {r['chosen_valid']:.2f}", flush=True)
 
 
@@ -89,7 +87,7 @@ def check_snapshots(name: str, base: str, env_id: str, steps: int, starts: np.nd
             continue
         load_weights(snap, models.teacher)
         r = _check(models, env_id, "diffusion", steps, starts)
-        _write(out, r | {"run": name, "teacher_steps": step, "heads_from": heads.name})
+        _write_json(out, r | {"run": name, "teacher_steps": step, "heads_from": heads.name})
         print(f"{name} teacher {step}: valid {r['chosen_valid']:.2f}", flush=True)
 
 
@@ -108,7 +106,7 @@ def false_alarms(env_id: str, data_dir: Path, starts: int = 200_000) -> None:
     obs = np.concatenate([ep.observations for ep in dataset.episodes])
     span = task.stride * (task.horizon - 1)
     rate = chord_crossings(obs[: starts + span], task.stride, task.horizon, _layout(env_id))
-    _write(out, {"env": env_id, "windows": starts, "crossing": rate, **provenance()})
+    _write_json(out, {"env": env_id, "windows": starts, "crossing": rate, **provenance()})
 
 
 def _pct(x: float | None) -> str:

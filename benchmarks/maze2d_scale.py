@@ -30,11 +30,14 @@ def _reuse(source: Path, run_dir: Path) -> None:
     import shutil
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    for name in ("normalizers.json", "teacher.safetensors", "student.safetensors"):
+    for name in (
+        "normalizers.json",
+        "teacher.safetensors",
+        "student.safetensors",
+        "critic.safetensors",
+    ):
         if not (run_dir / name).is_file():
             shutil.copy(source / name, run_dir / name)
-    if not (run_dir / "critic.safetensors").is_file():
-        shutil.copy(source / "critic.safetensors", run_dir / "critic.safetensors")
 
 
 def _snapshot(run_dir: Path) -> int:

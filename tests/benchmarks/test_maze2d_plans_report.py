@@ -71,7 +71,7 @@ def test_report_lists_checks_in_plan_order_with_snapshots_and_false_alarms(plans
             "date": "2026-12-15T00:00:00+00:00",
         },
     }.items():
-        plans._write(plans.OUT / f"{name}.json", obj)
+        plans._write_json(plans.OUT / f"{name}.json", obj)
     plans.write_report()
     md = plans.REPORT.read_text()
     rows = [line for line in md.splitlines() if line.startswith(f"| {run} |")]

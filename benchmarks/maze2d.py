@@ -47,8 +47,10 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 }
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
-# A run with a longer teacher, and maybe inverse dynamics (maze2d_scale.py): -teacher<T>[-id<I>]
-TEACHER_SUFFIX = re.compile(r"-teacher(\d+)(?:-id(\d+))?$")
+# A run with a longer teacher, and maybe another inverse dynamics (maze2d_scale.py):
+# -teacher<T>[-id<I>][-rel<R>][-idnoise<S>]
+ID_SUFFIX = r"(?:-id(\d+))?(?:-rel(\d+))?(?:-idnoise(\d+(?:\.\d+)?))?"
+TEACHER_SUFFIX = re.compile(r"-teacher(\d+)" + ID_SUFFIX + "$")
 # Training data of a set of checkpoints -> (run-name suffix, label, DataConfig fields); `paths`
 # goes through `with_paths`, which also sets what that choice implies. The first is the
 # presets' default (docs/choices.md); the others are the alternatives measured against it.
@@ -102,7 +104,13 @@ def _label(name: str) -> str:
     if longer is None:
         return label
     label += f", teacher {int(longer.group(1)):,} steps"
-    return label + (f", inverse dynamics {int(longer.group(2)):,} steps" if longer[2] else "")
+    if longer[2]:
+        label += f", inverse dynamics {int(longer.group(2)):,} steps"
+    if longer[3]:
+        label += f", inverse dynamics on x, y relative to s_k ({longer[3]} dims)"
+    if longer[4]:
+        label += f", inverse dynamics trained with noise {longer[4]} on s_(k+M)"
+    return label
 
 
 def _split(name: str) -> tuple[str, int]:
@@ -217,10 +225,11 @@ def _cell(by: dict, key: tuple, score: str = "normalized_score") -> str:
     return _fmt(by[key][score]) + f" (n={by[key]['episodes']})"
 
 
-def _budgets(name: str) -> tuple[int, int]:
-    """(teacher steps, inverse-dynamics steps or 0) of a run with a longer teacher."""
+def _budgets(name: str) -> tuple[int, int, int, float]:
+    """(teacher steps, inverse-dynamics steps, relative dims, noise; 0 where not given) of a run
+    with a longer teacher."""
     m = TEACHER_SUFFIX.search(name)
-    return int(m[1]), int(m[2] or 0)
+    return int(m[1]), int(m[2] or 0), int(m[3] or 0), float(m[4] or 0)
 
 
 def collect() -> tuple[dict, dict]:
@@ -231,7 +240,7 @@ def collect() -> tuple[dict, dict]:
         for env_id in MAZES.values():
             base = run_name(env_id, paths)
             pattern = re.compile(
-                re.escape(base) + r"-teacher\d+(-id\d+)?(?=-(ctm|diffusion|latency))"
+                re.escape(base) + r"-teacher\d+" + ID_SUFFIX + "(?=-(ctm|diffusion|latency))"
             )
             longer = {
                 m.group(0) for p in OUT.glob(f"{base}-teacher*") if (m := pattern.match(p.name))

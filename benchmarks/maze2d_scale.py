@@ -6,6 +6,8 @@ folder, so the plan check (`benchmarks/maze2d_plans.py --snapshots`) can follow 
 quality grows with the teacher's budget. Resumable like `ctp train`: re-run the same command.
 
     python benchmarks/maze2d_scale.py --maze medium --teacher-steps 30000
+    python benchmarks/maze2d_scale.py --maze medium --teacher-steps 30000 \
+        --inverse-dynamics-steps 20000 --inverse-dynamics-relative 2
 """
 
 from __future__ import annotations
@@ -17,11 +19,24 @@ from pathlib import Path
 from maze2d import CHECKPOINTS, MAZES, RUNS, run_config, run_name
 
 
-def scaled_name(env_id: str, paths: str, teacher_steps: int, id_steps: int | None = None) -> str:
+def scaled_name(
+    env_id: str,
+    paths: str,
+    teacher_steps: int,
+    id_steps: int | None = None,
+    relative: int = 0,
+    noise: float = 0.0,
+) -> str:
     """The run folder of `paths` with a teacher of `teacher_steps` steps (and an inverse
-    dynamics of `id_steps` steps, when given)."""
+    dynamics of `id_steps` steps, on `relative` position dims, trained with `noise`, when given)."""
     name = f"{run_name(env_id, paths)}-teacher{teacher_steps}"
-    return name if id_steps is None else f"{name}-id{id_steps}"
+    if id_steps is not None:
+        name += f"-id{id_steps}"
+    if relative:
+        name += f"-rel{relative}"
+    if noise:
+        name += f"-idnoise{noise:g}"
+    return name
 
 
 def _reuse(source: Path, run_dir: Path) -> None:
@@ -65,6 +80,19 @@ def main() -> None:
         help="also change the inverse dynamics' steps; the other stages are copied from the "
         "run with the same teacher steps, which must be trained",
     )
+    parser.add_argument(
+        "--inverse-dynamics-relative",
+        type=int,
+        default=0,
+        help="heads.inverse_dynamics_relative (with --inverse-dynamics-steps): the leading "
+        "position dims the inverse dynamics sees relative to s_k",
+    )
+    parser.add_argument(
+        "--inverse-dynamics-noise",
+        type=float,
+        default=0.0,
+        help="train.inverse_dynamics_noise (with --inverse-dynamics-steps)",
+    )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--paths", choices=list(RUNS), default="goal_inpainting")
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
@@ -80,13 +108,23 @@ def main() -> None:
     teacher = replace(cfg.train.teacher, steps=args.teacher_steps)
     cfg = replace(cfg, train=replace(cfg.train, teacher=teacher))
     id_steps = args.inverse_dynamics_steps
+    relative, noise = args.inverse_dynamics_relative, args.inverse_dynamics_noise
+    if id_steps is None and (relative or noise):
+        parser.error(
+            "--inverse-dynamics-relative and --inverse-dynamics-noise need --inverse-dynamics-steps"
+        )
     if id_steps is not None:
         inverse_dynamics = replace(cfg.train.inverse_dynamics, steps=id_steps)
-        cfg = replace(cfg, train=replace(cfg.train, inverse_dynamics=inverse_dynamics))
+        train_cfg = replace(
+            cfg.train, inverse_dynamics=inverse_dynamics, inverse_dynamics_noise=noise
+        )
+        heads = replace(cfg.heads, inverse_dynamics_relative=relative)
+        cfg = replace(cfg, train=train_cfg, heads=heads)
     dataset = args.data_dir / f"{env_id}.hdf5"
     if not dataset.is_file():
         generate_maze2d(env_id, dataset, seed=0, progress=True)
-    run_dir = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps, id_steps)
+    name = scaled_name(env_id, args.paths, args.teacher_steps, id_steps, relative, noise)
+    run_dir = CHECKPOINTS / name
     if id_steps is not None:
         source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps)
         if not (source / "critic.safetensors").is_file():

@@ -68,6 +68,8 @@ class HeadsConfig:
     """Hidden width of the inverse-dynamics MLP."""
     inverse_dynamics_layers: int = 3
     """Hidden layers of the inverse-dynamics MLP."""
+    inverse_dynamics_relative: int = 0
+    """Leading state dims (positions) the inverse dynamics sees as s_{k+M} - s_k only (DV's rebase)."""
     critic_hidden: int = 256
     """Hidden width of the critic MLP."""
     critic_layers: int = 2
@@ -108,6 +110,8 @@ class TrainConfig:
     """"auto" (CUDA when present), "cpu" or "cuda[:i]"."""
     amp: bool = True
     """bf16 autocast on CUDA (ignored on CPU)."""
+    inverse_dynamics_noise: float = 0.0
+    """Std of Gaussian noise on the normalised s_{k+M} while training the inverse dynamics."""
 
 
 @dataclass(frozen=True)
@@ -295,7 +299,13 @@ def _tiny(base: RunConfig) -> RunConfig:
         base,
         model=TransformerConfig(d_model=32, heads=2, depth=1, mlp_ratio=2.0),
         ctm=replace(CTMConfig(), num_bins=8, max_heun_steps=3, gan_start_step=4),
-        heads=HeadsConfig(32, 1, 32, 1, 32),
+        heads=HeadsConfig(
+            inverse_dynamics_hidden=32,
+            inverse_dynamics_layers=1,
+            critic_hidden=32,
+            critic_layers=1,
+            discriminator_hidden=32,
+        ),
         train=replace(
             base.train,
             teacher=StageConfig(steps=12, lr=1e-3, batch_size=8),

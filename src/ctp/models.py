@@ -35,7 +35,13 @@ def build_student(cfg: RunConfig, obs_dim: int, teacher: EDMPrecond | None = Non
 
 def build_inverse_dynamics(cfg: RunConfig, obs_dim: int, act_dim: int) -> InverseDynamics:
     h = cfg.heads
-    return InverseDynamics(obs_dim, act_dim, h.inverse_dynamics_hidden, h.inverse_dynamics_layers)
+    return InverseDynamics(
+        obs_dim,
+        act_dim,
+        h.inverse_dynamics_hidden,
+        h.inverse_dynamics_layers,
+        relative=h.inverse_dynamics_relative,
+    )
 
 
 def build_critic(cfg: RunConfig, obs_dim: int) -> Critic:

@@ -5,21 +5,56 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from ctp.errors import CTPError
 from ctp.nets.mlp import MLP
 
 
 class InverseDynamics(nn.Module):
-    """h(s_k, s_{k+M}) -> a_k on normalised states and actions in [-1, 1] (tanh output)."""
+    """h(s_k, s_{k+M}) -> a_k on normalised states and actions in [-1, 1] (tanh output).
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 512, layers: int = 3):
+    relative: the first `relative` state dimensions (a maze's x, y) enter as the displacement
+    s_{k+M} - s_k only, and s_k's own are dropped, so the network cannot key on where in the
+    maze it is (DV's `rebase_policy` for Maze2D and AntMaze; 0 feeds both states whole).
+    """
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, hidden: int = 512, layers: int = 3, relative: int = 0
+    ):
         super().__init__()
-        self.mlp = MLP(2 * obs_dim, [hidden] * layers, act_dim)
+        if not 0 <= relative <= obs_dim:
+            raise CTPError(
+                f"heads.inverse_dynamics_relative must lie in [0, {obs_dim}] "
+                f"(the state's dimensions), got {relative}"
+            )
+        self.relative = relative
+        self.mlp = MLP(2 * obs_dim - relative, [hidden] * layers, act_dim)
+
+    def inputs(self, s: Tensor, s_next: Tensor) -> Tensor:
+        """s, s_next (B, obs_dim) -> the MLP's input (B, 2 obs_dim - relative)."""
+        r = self.relative
+        if r == 0:
+            return torch.cat([s, s_next], dim=-1)
+        shift = s_next[..., :r] - s[..., :r]  # (B, r)
+        return torch.cat([s[..., r:], shift, s_next[..., r:]], dim=-1)
 
     def forward(self, s: Tensor, s_next: Tensor) -> Tensor:
         """s, s_next (B, obs_dim) -> a (B, act_dim)."""
-        return torch.tanh(self.mlp(torch.cat([s, s_next], dim=-1)))
+        return torch.tanh(self.mlp(self.inputs(s, s_next)))
 
 
-def inverse_dynamics_loss(model: InverseDynamics, s: Tensor, s_next: Tensor, a: Tensor) -> Tensor:
-    """||a_k - h(s_k, s_{k+M})||^2 per sample, (B,)."""
+def inverse_dynamics_loss(
+    model: InverseDynamics,
+    s: Tensor,
+    s_next: Tensor,
+    a: Tensor,
+    noise: float = 0.0,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """||a_k - h(s_k, s_{k+M} + noise * eps)||^2 per sample, (B,); eps ~ N(0, I).
+
+    noise > 0 trains h on targets a little off the data, as a planner's s_{k+M} is.
+    """
+    if noise > 0:
+        eps = torch.randn(s_next.shape, generator=generator).to(s_next)  # CPU draw, as elsewhere
+        s_next = s_next + noise * eps
     return ((model(s, s_next) - a) ** 2).sum(-1)

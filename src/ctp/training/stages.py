@@ -272,6 +272,11 @@ class InverseDynamicsStage(_Stage):
 
     def __init__(self, cfg, sampler, device, obs_dim: int, act_dim: int):
         super().__init__(cfg, sampler, device)
+        if cfg.train.inverse_dynamics_noise < 0:
+            raise CTPError(
+                "train.inverse_dynamics_noise must be 0 or more, "
+                f"got {cfg.train.inverse_dynamics_noise}"
+            )
         self.model = build_inverse_dynamics(cfg, obs_dim, act_dim).to(device)
         self.train_model = self._trainable(self.model)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=self.stage_cfg.lr)
@@ -282,7 +287,12 @@ class InverseDynamicsStage(_Stage):
         b = self.sampler.sample(self.batch_size)
         with self.autocast():
             loss = inverse_dynamics_loss(
-                self.train_model, b.states[:, 0], b.next_states, b.actions
+                self.train_model,
+                b.states[:, 0],
+                b.next_states,
+                b.actions,
+                noise=self.cfg.train.inverse_dynamics_noise,
+                generator=self.generator,
             ).mean()
         norm = self._apply(loss, self.model, self.opt)
         return {"loss": loss.item(), "grad_norm": norm}

@@ -107,9 +107,9 @@ def _label(name: str) -> str:
     if longer[2]:
         label += f", inverse dynamics {int(longer.group(2)):,} steps"
     if longer[3]:
-        label += f", inverse dynamics on x, y relative to s_k ({longer[3]} dims)"
+        label += f" on its first {longer[3]} dims (x, y) relative to s_k"
     if longer[4]:
-        label += f", inverse dynamics trained with noise {longer[4]} on s_(k+M)"
+        label += f", trained with noise {longer[4]} on s_(k+M)"
     return label
 
 

@@ -78,7 +78,8 @@ def main() -> None:
         "--inverse-dynamics-steps",
         type=int,
         help="also change the inverse dynamics' steps; the other stages are copied from the "
-        "run with the same teacher steps, which must be trained",
+        "run with the same teacher steps (the preset's own set when --teacher-steps is the "
+        "preset's), which must be trained",
     )
     parser.add_argument(
         "--inverse-dynamics-relative",
@@ -127,6 +128,8 @@ def main() -> None:
     run_dir = CHECKPOINTS / name
     if id_steps is not None:
         source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps)
+        if args.teacher_steps == run_config(args.preset, env_id, args.paths).train.teacher.steps:
+            source = CHECKPOINTS / run_name(env_id, args.paths)  # the preset's own set
         if not (source / "critic.safetensors").is_file():
             parser.error(f"{source} is not trained: run without --inverse-dynamics-steps first")
         _reuse(source, run_dir)

@@ -74,6 +74,10 @@ class Train:
     """Maze2D: also inpaint each window's last state, to plan to the goal (default: the preset's)."""
     join_timeouts: bool | None = None
     """Maze2D: one joined trajectory, or the per-target episodes cut at timeouts (default: preset's)."""
+    inverse_dynamics_relative: int | None = None
+    """Leading state dims (x, y) the inverse dynamics sees relative to s_k (default: preset's)."""
+    inverse_dynamics_noise: float | None = None
+    """Std of noise on the normalised s_{k+M} when training the inverse dynamics (default: preset's)."""
     device: str = "auto"
     """auto, cpu or cuda[:i]."""
     seed: int = 0
@@ -204,9 +208,17 @@ def _train(cmd: Train) -> None:
             data = dataclasses.replace(cfg.data, **{field: getattr(cmd, field)})
             cfg = dataclasses.replace(cfg, data=data)
     check_maze2d_switches(cfg)
-    cfg = dataclasses.replace(
-        cfg, train=dataclasses.replace(cfg.train, device=cmd.device, seed=cmd.seed)
-    )
+    if cmd.inverse_dynamics_relative is not None:
+        heads = dataclasses.replace(
+            cfg.heads, inverse_dynamics_relative=cmd.inverse_dynamics_relative
+        )
+        cfg = dataclasses.replace(cfg, heads=heads)
+    train_cfg = dataclasses.replace(cfg.train, device=cmd.device, seed=cmd.seed)
+    if cmd.inverse_dynamics_noise is not None:
+        train_cfg = dataclasses.replace(
+            train_cfg, inverse_dynamics_noise=cmd.inverse_dynamics_noise
+        )
+    cfg = dataclasses.replace(cfg, train=train_cfg)
     if cmd.dry_run:
         print(cfg.to_json())
         return

@@ -152,6 +152,9 @@ def test_runs_with_a_longer_teacher_get_their_own_rows(bench):
     _put(bench, f"{base}-teacher30000-ctm-1", _evaluation("ctm", 1, 60.0, 150, 900.0))
     _put(bench, f"{base}-teacher5000-ctm-1", _evaluation("ctm", 1, 10.0, 150, 900.0))
     _put(bench, f"{base}-teacher30000-id20000-ctm-1", _evaluation("ctm", 1, 70.0, 150, 900.0))
+    relative = f"{base}-teacher30000-id20000-rel2"
+    _put(bench, f"{relative}-ctm-1", _evaluation("ctm", 1, 80.0, 150, 900.0))
+    _put(bench, f"{relative}-idnoise0.05-ctm-1", _evaluation("ctm", 1, 85.0, 30, 900.0))
     _put(bench, "maze2d-medium-v1-ctm-1", _evaluation("ctm", 1, 15.0, 150, 900.0))
     bench.write_report()
     report = json.loads((bench.RESULTS / "maze2d.json").read_text())
@@ -160,6 +163,8 @@ def test_runs_with_a_longer_teacher_get_their_own_rows(bench):
         f"{base}-teacher5000",
         f"{base}-teacher30000",
         f"{base}-teacher30000-id20000",
+        f"{base}-teacher30000-id20000-rel2",
+        f"{base}-teacher30000-id20000-rel2-idnoise0.05",
         "maze2d-medium-v1",
     ]
     md = (bench.RESULTS / "maze2d.md").read_text()
@@ -168,3 +173,7 @@ def test_runs_with_a_longer_teacher_get_their_own_rows(bench):
     assert f"- {label}: CTP-1 60.0 (n=150) vs paper Diffuser 121.5: missed by 61.5" in md
     assert bench._label(f"{base}-teacher5000").endswith("H-1, teacher 5,000 steps")
     assert f"{label}, inverse dynamics 20,000 steps | 70.0 ± 2.0 (n=150) |" in md
+    rel = f"{label}, inverse dynamics 20,000 steps on its first 2 dims (x, y) relative to s_k"
+    assert f"| {rel} | 80.0 ± 2.0 (n=150) |" in md
+    noisy = f"{rel}, trained with noise 0.05 on s_(k+M) | 85.0 ± 2.0 (n=30) |"
+    assert noisy in md

@@ -161,3 +161,32 @@ def test_a_reader_that_closes_the_pipe_early_gets_no_error():
     stderr = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 0, stderr
     assert "error" not in stderr and "Traceback" not in stderr
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "needle"),
+    [
+        ("--inverse-dynamics-relative", "5", "inverse_dynamics_relative must lie in [0, 4]"),
+        ("--inverse-dynamics-noise", "-0.1", "inverse_dynamics_noise must be 0 or more"),
+    ],
+)
+def test_inverse_dynamics_switches_are_checked_before_the_teacher_trains(
+    capsys, tmp_path, umaze_dataset, flag, value, needle
+):
+    argv = ["train", "maze2d-umaze-v1", "--dataset", str(umaze_dataset)]
+    argv += ["--out", str(tmp_path / "run"), "--preset", "tiny", flag, value]
+    code, _, err = run_cli(capsys, *argv)
+    assert_one_line_error(code, err, needle)
+    assert not (tmp_path / "run" / "teacher.safetensors").exists()
+    assert not (tmp_path / "run" / "state").exists()
+
+
+def test_inverse_dynamics_switches_reach_the_resolved_config(capsys, tmp_path):
+    import json
+
+    argv = ["train", "maze2d-umaze-v1", "--dataset", str(tmp_path / "absent.hdf5")]
+    argv += ["--out", str(tmp_path / "run"), "--dry-run"]
+    main([*argv, "--inverse-dynamics-relative", "2", "--inverse-dynamics-noise", "0.05"])
+    cfg = json.loads(capsys.readouterr().out)
+    assert cfg["heads"]["inverse_dynamics_relative"] == 2
+    assert cfg["train"]["inverse_dynamics_noise"] == 0.05

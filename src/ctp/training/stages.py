@@ -272,11 +272,6 @@ class InverseDynamicsStage(_Stage):
 
     def __init__(self, cfg, sampler, device, obs_dim: int, act_dim: int):
         super().__init__(cfg, sampler, device)
-        if cfg.train.inverse_dynamics_noise < 0:
-            raise CTPError(
-                "train.inverse_dynamics_noise must be 0 or more, "
-                f"got {cfg.train.inverse_dynamics_noise}"
-            )
         self.model = build_inverse_dynamics(cfg, obs_dim, act_dim).to(device)
         self.train_model = self._trainable(self.model)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=self.stage_cfg.lr)

@@ -131,6 +131,18 @@ def training_windows(d: DataConfig, dataset: OfflineDataset) -> tuple[JumpWindow
     return windows, windows
 
 
+def _check_inverse_dynamics(cfg: RunConfig, obs_dim: int) -> None:
+    """Refuse the inverse dynamics' switches before any stage trains, not when its stage starts."""
+    relative, noise = cfg.heads.inverse_dynamics_relative, cfg.train.inverse_dynamics_noise
+    if not 0 <= relative <= obs_dim:
+        raise CTPError(
+            f"heads.inverse_dynamics_relative must lie in [0, {obs_dim}] "
+            f"(the state's dimensions), got {relative}"
+        )
+    if noise < 0:
+        raise CTPError(f"train.inverse_dynamics_noise must be 0 or more, got {noise}")
+
+
 def train(
     cfg: RunConfig,
     dataset_path: str | Path,
@@ -161,6 +173,7 @@ def train(
     check_maze2d_switches(cfg)
     windows, id_windows = training_windows(cfg.data, dataset)
     obs_dim, act_dim = dataset.obs_dim, dataset.act_dim
+    _check_inverse_dynamics(cfg, obs_dim)
 
     device, created = distributed.setup(resolve_device(cfg.train.device))
     try:

@@ -48,8 +48,8 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
 # A run with a longer teacher, and maybe another inverse dynamics (maze2d_scale.py):
-# -teacher<T>[-id<I>][-rel<R>][-idnoise<S>]
-ID_SUFFIX = r"(?:-id(\d+))?(?:-rel(\d+))?(?:-idnoise(\d+(?:\.\d+)?))?"
+# -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>]
+ID_SUFFIX = r"(?:-id(\d+))?(?:-rel(\d+))?(?:-tgt(\d+))?(?:-idnoise(\d+(?:\.\d+)?))?"
 TEACHER_SUFFIX = re.compile(r"-teacher(\d+)" + ID_SUFFIX + "$")
 # Training data of a set of checkpoints -> (run-name suffix, label, DataConfig fields); `paths`
 # goes through `with_paths`, which also sets what that choice implies. The first is the
@@ -109,7 +109,9 @@ def _label(name: str) -> str:
     if longer[3]:
         label += f" on its first {longer[3]} dims (x, y) relative to s_k"
     if longer[4]:
-        label += f", trained with noise {longer[4]} on s_(k+M)"
+        label += f", reading s_(k+M)'s first {longer[4]} dims"
+    if longer[5]:
+        label += f", trained with noise {longer[5]} on s_(k+M)"
     return label
 
 
@@ -225,11 +227,11 @@ def _cell(by: dict, key: tuple, score: str = "normalized_score") -> str:
     return _fmt(by[key][score]) + f" (n={by[key]['episodes']})"
 
 
-def _budgets(name: str) -> tuple[int, int, int, float]:
-    """(teacher steps, inverse-dynamics steps, relative dims, noise; 0 where not given) of a run
-    with a longer teacher."""
+def _budgets(name: str) -> tuple[int, int, int, int, float]:
+    """(teacher steps, inverse-dynamics steps, relative dims, target dims, noise; 0 where not
+    given) of a run with a longer teacher."""
     m = TEACHER_SUFFIX.search(name)
-    return int(m[1]), int(m[2] or 0), int(m[3] or 0), float(m[4] or 0)
+    return int(m[1]), int(m[2] or 0), int(m[3] or 0), int(m[4] or 0), float(m[5] or 0)
 
 
 def collect() -> tuple[dict, dict]:

@@ -26,6 +26,7 @@ def scaled_name(
     id_steps: int | None = None,
     relative: int = 0,
     noise: float = 0.0,
+    target_dims: int = 0,
 ) -> str:
     """The run folder of `paths` with a teacher of `teacher_steps` steps (and an inverse
     dynamics of `id_steps` steps, on `relative` position dims, trained with `noise`, when given)."""
@@ -34,6 +35,8 @@ def scaled_name(
         name += f"-id{id_steps}"
     if relative:
         name += f"-rel{relative}"
+    if target_dims:
+        name += f"-tgt{target_dims}"
     if noise:
         name += f"-idnoise{noise:g}"
     return name
@@ -89,6 +92,13 @@ def main() -> None:
         "position dims the inverse dynamics sees relative to s_k",
     )
     parser.add_argument(
+        "--inverse-dynamics-target-dims",
+        type=int,
+        default=0,
+        help="heads.inverse_dynamics_target_dims (with --inverse-dynamics-steps): the leading "
+        "dims of s_{k+M} the inverse dynamics reads",
+    )
+    parser.add_argument(
         "--inverse-dynamics-noise",
         type=float,
         default=0.0,
@@ -110,21 +120,24 @@ def main() -> None:
     cfg = replace(cfg, train=replace(cfg.train, teacher=teacher))
     id_steps = args.inverse_dynamics_steps
     relative, noise = args.inverse_dynamics_relative, args.inverse_dynamics_noise
-    if id_steps is None and (relative or noise):
-        parser.error(
-            "--inverse-dynamics-relative and --inverse-dynamics-noise need --inverse-dynamics-steps"
-        )
+    target_dims = args.inverse_dynamics_target_dims
+    if id_steps is None and (relative or noise or target_dims):
+        parser.error("the other --inverse-dynamics-* options need --inverse-dynamics-steps")
     if id_steps is not None:
         inverse_dynamics = replace(cfg.train.inverse_dynamics, steps=id_steps)
         train_cfg = replace(
             cfg.train, inverse_dynamics=inverse_dynamics, inverse_dynamics_noise=noise
         )
-        heads = replace(cfg.heads, inverse_dynamics_relative=relative)
+        heads = replace(
+            cfg.heads, inverse_dynamics_relative=relative, inverse_dynamics_target_dims=target_dims
+        )
         cfg = replace(cfg, train=train_cfg, heads=heads)
     dataset = args.data_dir / f"{env_id}.hdf5"
     if not dataset.is_file():
         generate_maze2d(env_id, dataset, seed=0, progress=True)
-    name = scaled_name(env_id, args.paths, args.teacher_steps, id_steps, relative, noise)
+    name = scaled_name(
+        env_id, args.paths, args.teacher_steps, id_steps, relative, noise, target_dims
+    )
     run_dir = CHECKPOINTS / name
     if id_steps is not None:
         source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps)

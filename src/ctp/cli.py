@@ -76,6 +76,8 @@ class Train:
     """Maze2D: one joined trajectory, or the per-target episodes cut at timeouts (default: preset's)."""
     inverse_dynamics_relative: int | None = None
     """Leading state dims (x, y) the inverse dynamics sees relative to s_k (default: preset's)."""
+    inverse_dynamics_target_dims: int | None = None
+    """Leading dims of s_{k+M} the inverse dynamics reads, 0 all (default: the preset's)."""
     inverse_dynamics_noise: float | None = None
     """Std of noise on the normalised s_{k+M} when training the inverse dynamics (default: preset's)."""
     device: str = "auto"
@@ -208,11 +210,11 @@ def _train(cmd: Train) -> None:
             data = dataclasses.replace(cfg.data, **{field: getattr(cmd, field)})
             cfg = dataclasses.replace(cfg, data=data)
     check_maze2d_switches(cfg)
-    if cmd.inverse_dynamics_relative is not None:
-        heads = dataclasses.replace(
-            cfg.heads, inverse_dynamics_relative=cmd.inverse_dynamics_relative
-        )
-        cfg = dataclasses.replace(cfg, heads=heads)
+    for field in ("relative", "target_dims"):
+        value = getattr(cmd, f"inverse_dynamics_{field}")
+        if value is not None:
+            heads = dataclasses.replace(cfg.heads, **{f"inverse_dynamics_{field}": value})
+            cfg = dataclasses.replace(cfg, heads=heads)
     train_cfg = dataclasses.replace(cfg.train, device=cmd.device, seed=cmd.seed)
     if cmd.inverse_dynamics_noise is not None:
         train_cfg = dataclasses.replace(

@@ -70,6 +70,8 @@ class HeadsConfig:
     """Hidden layers of the inverse-dynamics MLP."""
     inverse_dynamics_relative: int = 0
     """Leading state dims (positions) the inverse dynamics sees as s_{k+M} - s_k only (DV's rebase)."""
+    inverse_dynamics_target_dims: int = 0
+    """Leading dims of s_{k+M} the inverse dynamics reads (Maze2D 2: the position only; 0: all)."""
     critic_hidden: int = 256
     """Hidden width of the critic MLP."""
     critic_layers: int = 2

@@ -41,6 +41,7 @@ def build_inverse_dynamics(cfg: RunConfig, obs_dim: int, act_dim: int) -> Invers
         h.inverse_dynamics_hidden,
         h.inverse_dynamics_layers,
         relative=h.inverse_dynamics_relative,
+        target_dims=h.inverse_dynamics_target_dims,
     )
 
 

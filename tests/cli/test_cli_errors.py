@@ -166,7 +166,7 @@ def test_a_reader_that_closes_the_pipe_early_gets_no_error():
 @pytest.mark.parametrize(
     ("flag", "value", "needle"),
     [
-        ("--inverse-dynamics-relative", "5", "inverse_dynamics_relative must lie in [0, 4]"),
+        ("--inverse-dynamics-relative", "5", "need 0 <= relative <= target dims <= 4"),
         ("--inverse-dynamics-noise", "-0.1", "inverse_dynamics_noise must be 0 or more"),
     ],
 )
@@ -186,7 +186,9 @@ def test_inverse_dynamics_switches_reach_the_resolved_config(capsys, tmp_path):
 
     argv = ["train", "maze2d-umaze-v1", "--dataset", str(tmp_path / "absent.hdf5")]
     argv += ["--out", str(tmp_path / "run"), "--dry-run"]
-    main([*argv, "--inverse-dynamics-relative", "2", "--inverse-dynamics-noise", "0.05"])
+    argv += ["--inverse-dynamics-relative", "2", "--inverse-dynamics-target-dims", "2"]
+    main([*argv, "--inverse-dynamics-noise", "0.05"])
     cfg = json.loads(capsys.readouterr().out)
     assert cfg["heads"]["inverse_dynamics_relative"] == 2
+    assert cfg["heads"]["inverse_dynamics_target_dims"] == 2
     assert cfg["train"]["inverse_dynamics_noise"] == 0.05

@@ -46,10 +46,23 @@ def test_absolute_inputs_depend_on_position():
     assert not torch.allclose(model(s, s_next), model(s + shift, s_next + shift))
 
 
-@pytest.mark.parametrize("relative", [-1, 5])
-def test_relative_outside_the_state_is_refused(relative):
-    with pytest.raises(CTPError, match="inverse_dynamics_relative must lie in \\[0, 4\\]"):
-        InverseDynamics(4, 2, relative=relative)
+@pytest.mark.parametrize(("relative", "target_dims"), [(-1, 0), (5, 0), (3, 2), (0, 5)])
+def test_switches_outside_the_state_are_refused(relative, target_dims):
+    with pytest.raises(CTPError, match="0 <= relative <= target dims <= 4"):
+        InverseDynamics(4, 2, relative=relative, target_dims=target_dims)
+
+
+def test_position_targets_ignore_the_planned_velocity():
+    torch.manual_seed(0)
+    model = InverseDynamics(4, 2, hidden=32, layers=2, relative=2, target_dims=2)
+    s = torch.tensor([[1.0, 2.0, 3.0, 4.0]])
+    s_next = torch.tensor([[1.5, 1.0, 5.0, 6.0]])
+    # (B, D - r + target dims): s_k's velocities, then the x, y displacement only.
+    assert model.inputs(s, s_next).tolist() == [[3.0, 4.0, 0.5, -1.0]]
+    faster = s_next + torch.tensor([0.0, 0.0, 2.0, -3.0])
+    assert torch.equal(model(s, s_next), model(s, faster))
+    absolute = InverseDynamics(4, 2, hidden=8, layers=1, target_dims=2)
+    assert absolute.inputs(s, s_next).tolist() == [[1.0, 2.0, 3.0, 4.0, 1.5, 1.0]]
 
 
 def test_noise_perturbs_only_the_planned_state():
@@ -68,9 +81,10 @@ def test_noise_perturbs_only_the_planned_state():
 def test_old_run_configs_load_with_the_absolute_noiseless_default():
     cfg = tiny_config(2)
     data = json.loads(cfg.to_json())
-    del data["heads"]["inverse_dynamics_relative"], data["train"]["inverse_dynamics_noise"]
+    del data["heads"]["inverse_dynamics_relative"], data["heads"]["inverse_dynamics_target_dims"]
+    del data["train"]["inverse_dynamics_noise"]
     old = RunConfig.from_json(json.dumps(data))
-    assert old.heads.inverse_dynamics_relative == 0
+    assert old.heads.inverse_dynamics_relative == old.heads.inverse_dynamics_target_dims == 0
     assert old.train.inverse_dynamics_noise == 0.0
     assert old == cfg
 
@@ -81,10 +95,12 @@ def test_a_run_trains_and_reloads_both_switches(tmp_path, umaze_dataset):
     cfg = tiny_config(4)
     cfg = dataclasses.replace(
         cfg,
-        heads=dataclasses.replace(cfg.heads, inverse_dynamics_relative=2),
+        heads=dataclasses.replace(
+            cfg.heads, inverse_dynamics_relative=2, inverse_dynamics_target_dims=2
+        ),
         train=dataclasses.replace(cfg.train, inverse_dynamics_noise=0.05),
     )
     train(cfg, umaze_dataset, tmp_path / "run", stages=["inverse_dynamics"], progress=False)
     models = load_run(tmp_path / "run", device=torch.device("cpu"))
     assert models.inverse_dynamics.relative == 2
-    assert models.inverse_dynamics.mlp.net[0].in_features == 6
+    assert models.inverse_dynamics.mlp.net[0].in_features == 4

@@ -15,27 +15,37 @@ class InverseDynamics(nn.Module):
     relative: the first `relative` state dimensions (a maze's x, y) enter as the displacement
     s_{k+M} - s_k only, and s_k's own are dropped, so the network cannot key on where in the
     maze it is (DV's `rebase_policy` for Maze2D and AntMaze; 0 feeds both states whole).
+    target_dims: read only the first `target_dims` dimensions of s_{k+M} (Maze2D's 2: where
+    the plan goes, not how fast it says the ball is moving there; 0 reads all of it).
     """
 
     def __init__(
-        self, obs_dim: int, act_dim: int, hidden: int = 512, layers: int = 3, relative: int = 0
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: int = 512,
+        layers: int = 3,
+        relative: int = 0,
+        target_dims: int = 0,
     ):
         super().__init__()
-        if not 0 <= relative <= obs_dim:
+        target = target_dims or obs_dim
+        if not 0 <= relative <= target <= obs_dim:
             raise CTPError(
-                f"heads.inverse_dynamics_relative must lie in [0, {obs_dim}] "
-                f"(the state's dimensions), got {relative}"
+                "the inverse dynamics needs 0 <= relative <= target dims <= "
+                f"{obs_dim} (the state's dimensions), got relative {relative}, "
+                f"target dims {target_dims}"
             )
-        self.relative = relative
-        self.mlp = MLP(2 * obs_dim - relative, [hidden] * layers, act_dim)
+        self.relative, self.target_dims = relative, target
+        self.mlp = MLP(obs_dim - relative + target, [hidden] * layers, act_dim)
 
     def inputs(self, s: Tensor, s_next: Tensor) -> Tensor:
-        """s, s_next (B, obs_dim) -> the MLP's input (B, 2 obs_dim - relative)."""
-        r = self.relative
+        """s, s_next (B, obs_dim) -> the MLP's input (B, obs_dim - relative + target dims)."""
+        r, target = self.relative, s_next[..., : self.target_dims]  # (B, target dims)
         if r == 0:
-            return torch.cat([s, s_next], dim=-1)
-        shift = s_next[..., :r] - s[..., :r]  # (B, r)
-        return torch.cat([s[..., r:], shift, s_next[..., r:]], dim=-1)
+            return torch.cat([s, target], dim=-1)
+        shift = target[..., :r] - s[..., :r]  # (B, r)
+        return torch.cat([s[..., r:], shift, target[..., r:]], dim=-1)
 
     def forward(self, s: Tensor, s_next: Tensor) -> Tensor:
         """s, s_next (B, obs_dim) -> a (B, act_dim)."""

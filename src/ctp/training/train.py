@@ -133,11 +133,13 @@ def training_windows(d: DataConfig, dataset: OfflineDataset) -> tuple[JumpWindow
 
 def _check_inverse_dynamics(cfg: RunConfig, obs_dim: int) -> None:
     """Refuse the inverse dynamics' switches before any stage trains, not when its stage starts."""
-    relative, noise = cfg.heads.inverse_dynamics_relative, cfg.train.inverse_dynamics_noise
-    if not 0 <= relative <= obs_dim:
+    h, noise = cfg.heads, cfg.train.inverse_dynamics_noise
+    relative, target = h.inverse_dynamics_relative, h.inverse_dynamics_target_dims
+    if not 0 <= relative <= (target or obs_dim) <= obs_dim or target < 0:
         raise CTPError(
-            f"heads.inverse_dynamics_relative must lie in [0, {obs_dim}] "
-            f"(the state's dimensions), got {relative}"
+            "heads.inverse_dynamics_relative and inverse_dynamics_target_dims need "
+            f"0 <= relative <= target dims <= {obs_dim} (the state's dimensions; target dims "
+            f"0 means all), got {relative} and {target}"
         )
     if noise < 0:
         raise CTPError(f"train.inverse_dynamics_noise must be 0 or more, got {noise}")

@@ -186,6 +186,9 @@ def preset(name: str, env_id: str) -> RunConfig:
             goal_inpainting=task.domain == "maze2d",
         ),
         model=TransformerConfig(depth=task.depth),
+        # Maze2D's inverse dynamics learns from targets a little off the data, as the planner's
+        # s_{k+M} are (docs/choices.md, "Maze2D inverse dynamics, measured").
+        train=TrainConfig(inverse_dynamics_noise=0.05 if task.domain == "maze2d" else 0.0),
         planner=PlannerConfig(steps=task.inference_steps),
     )
     if name == "paper":
@@ -263,7 +266,7 @@ def _cpu(base: RunConfig) -> RunConfig:
             base.train,
             teacher=StageConfig(steps=10_000, lr=3e-4, batch_size=128),
             student=StageConfig(steps=1_000, lr=1e-4, batch_size=64),
-            inverse_dynamics=StageConfig(steps=5_000, lr=1e-3, batch_size=256),
+            inverse_dynamics=StageConfig(steps=20_000, lr=1e-3, batch_size=256),
             critic=StageConfig(steps=5_000, lr=1e-3, batch_size=256),
             checkpoint_every=500,
         ),
@@ -274,7 +277,8 @@ def _demo(base: RunConfig, *, maze2d: bool) -> RunConfig:
     """About five minutes of training on 2 CPU cores, for `ctp demo` (docs/presets.md).
 
     At this budget the Maze2D planner keeps the first-state-only setting on the joined
-    trajectory: with the goal inpainted it scored far lower (docs/choices.md).
+    trajectory: with the goal inpainted it scored far lower (docs/choices.md). Its inverse
+    dynamics trains on the data's own targets (no noise), as when its score was measured.
     """
     return replace(
         base,
@@ -291,6 +295,7 @@ def _demo(base: RunConfig, *, maze2d: bool) -> RunConfig:
             critic=StageConfig(steps=2_000, lr=1e-3, batch_size=256),
             checkpoint_every=500,
             log_every=50,
+            inverse_dynamics_noise=0.0,
         ),
     )
 

@@ -85,8 +85,11 @@ def test_old_run_configs_load_with_the_absolute_noiseless_default():
     del data["train"]["inverse_dynamics_noise"]
     old = RunConfig.from_json(json.dumps(data))
     assert old.heads.inverse_dynamics_relative == old.heads.inverse_dynamics_target_dims == 0
-    assert old.train.inverse_dynamics_noise == 0.0
-    assert old == cfg
+    assert old.train.inverse_dynamics_noise == 0.0  # a run from before the switch had none
+    assert cfg.train.inverse_dynamics_noise == 0.05  # the Maze2D presets' default now
+    assert old == dataclasses.replace(
+        cfg, train=dataclasses.replace(cfg.train, inverse_dynamics_noise=0.0)
+    )
 
 
 def test_a_run_trains_and_reloads_both_switches(tmp_path, umaze_dataset):
@@ -104,3 +107,20 @@ def test_a_run_trains_and_reloads_both_switches(tmp_path, umaze_dataset):
     models = load_run(tmp_path / "run", device=torch.device("cpu"))
     assert models.inverse_dynamics.relative == 2
     assert models.inverse_dynamics.mlp.net[0].in_features == 4
+
+
+@pytest.mark.parametrize(
+    ("name", "env_id", "noise"),
+    [
+        ("paper", "maze2d-large-v1", 0.05),
+        ("cpu", "maze2d-medium-v1", 0.05),
+        ("tiny", "maze2d-umaze-v1", 0.05),
+        ("demo", "maze2d-umaze-v1", 0.0),  # as when the demo's score was measured
+        ("paper", "hopper-medium-v2", 0.0),  # measured on Maze2D only
+        ("cpu", "antmaze-large-play-v2", 0.0),
+    ],
+)
+def test_presets_train_maze2ds_inverse_dynamics_with_target_noise(name, env_id, noise):
+    from ctp.config import preset
+
+    assert preset(name, env_id).train.inverse_dynamics_noise == noise

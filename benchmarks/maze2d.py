@@ -300,9 +300,13 @@ def write_report() -> None:
         "the critic is fitted to the discounted sum of the sparse rewards. The latency races and",
         "the 10-minute timing runs are on the joined-trajectory checkpoints; the goal-inpainted",
         "ones run the same networks, with the goal written into the plan beside the first state.",
-        'A row ending "teacher N steps" is that set retrained with only the teacher\'s step count',
-        "changed (`benchmarks/maze2d_scale.py`). `maze2d-plans.md` checks the plans of these",
-        "checkpoints against the maze's walls without a rollout, for every sampler setting.",
+        'A row naming "teacher N steps" is that set retrained with only the teacher\'s step count',
+        'changed (`benchmarks/maze2d_scale.py`); "inverse dynamics ..." after it means only the',
+        "inverse dynamics was retrained on top of it, as the label says (steps, inputs, noise on",
+        'its training targets; docs/choices.md, "Maze2D inverse dynamics, measured"); a set with',
+        "teacher 10,000 steps shares the preset's own set's teacher, student and critic.",
+        "`maze2d-plans.md` checks the plans of these checkpoints against the maze's walls without",
+        "a rollout, for every sampler setting.",
     ]
     lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
     lines += _training_table(list(all_results))

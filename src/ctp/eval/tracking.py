@@ -53,7 +53,7 @@ def track(
     target_noise: Sequence[float] | float = 0.0,
     seed: int = 0,
     lost: float = 0.5,
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """Follow the dataset's paths from `starts` (S, 2) (episode, k) for `steps` steps.
 
     observations, actions: per episode, (T_e, 4) and (T_e, 2) in D4RL's frame. act: the

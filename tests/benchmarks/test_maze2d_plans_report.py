@@ -2,29 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
-
 
 @pytest.fixture
-def plans(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))  # the script imports its sibling maze2d.py
-    spec = importlib.util.spec_from_file_location(
-        "maze2d_plans_bench", BENCHMARKS / "maze2d_plans.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+def plans(tmp_path, monkeypatch, load_benchmark):
+    module = load_benchmark("maze2d_plans.py")
     monkeypatch.setattr(module, "OUT", tmp_path / "maze2d-plans")
     monkeypatch.setattr(module, "REPORT", tmp_path / "maze2d-plans.md")
     monkeypatch.setattr(module, "FIGURE", tmp_path / "maze2d-plans.png")
-    yield module
-    sys.modules.pop("maze2d", None)
+    return module
 
 
 def _check(run: str, sampler: str, steps: int, valid: float, **extra) -> dict:

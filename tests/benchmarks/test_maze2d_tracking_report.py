@@ -2,33 +2,22 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
-import sys
-from pathlib import Path
 
 import pytest
 
 from ctp.training.train import train
 from helpers import tiny_config
 
-BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
-
 
 @pytest.fixture
-def tracking(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))  # the script imports its sibling maze2d.py
-    spec = importlib.util.spec_from_file_location(
-        "maze2d_tracking_bench", BENCHMARKS / "maze2d_tracking.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+def tracking(tmp_path, monkeypatch, load_benchmark):
+    module = load_benchmark("maze2d_tracking.py")
     monkeypatch.setattr(module, "OUT", tmp_path / "maze2d-tracking")
     monkeypatch.setattr(module, "REPORT", tmp_path / "maze2d-tracking.md")
     monkeypatch.setattr(module, "CHECKPOINTS", tmp_path / "checkpoints")
-    yield module
-    sys.modules.pop("maze2d", None)
+    return module
 
 
 def test_tracking_rows_and_report(tracking, tmp_path, umaze_dataset):

@@ -31,50 +31,44 @@ def test_starts_leave_room_for_every_target():
         tracking_starts([10, 35], STEPS, STRIDE, 5)
 
 
-def test_replaying_the_datasets_actions_follows_its_paths_exactly(paths):
+def _track(paths, act=None, noise=0.0, seed=0):
+    """track() over 8 seeded starts of the U-Maze fixture's episodes."""
     observations, actions = paths
     starts = tracking_starts([len(o) for o in observations], STEPS, STRIDE, 8)
     make_env = get_task("maze2d-umaze-v1").make_env
-    replay = track(make_env, observations, actions, starts, steps=STEPS, stride=STRIDE)
-    assert replay["mean_error"] < 1e-5 and replay["lost"] == 0.0
-    still = track(
+    return track(
         make_env,
         observations,
         actions,
         starts,
         steps=STEPS,
         stride=STRIDE,
-        act=lambda s, target: np.zeros((len(s), 2)),
+        act=act,
+        target_noise=noise,
+        seed=seed,
     )
+
+
+def _still(s, target):
+    return np.zeros((len(s), 2))
+
+
+def test_replaying_the_datasets_actions_follows_its_paths_exactly(paths):
+    replay = _track(paths)
+    assert replay["mean_error"] < 1e-5 and replay["lost"] == 0.0
+    still = _track(paths, act=_still)
     assert still["final_error"] > 0.1  # the data's controller moves; standing still falls behind
 
 
 def test_a_controller_towards_the_target_beats_standing_still_and_noise_hurts_it(paths):
-    observations, actions = paths
-    starts = tracking_starts([len(o) for o in observations], STEPS, STRIDE, 8)
-    make_env = get_task("maze2d-umaze-v1").make_env
-
     def towards(s, target):  # a PD step towards the planned position, as a stand-in for h
         return np.clip(10.0 * (target[:, :2] - s[:, :2]) - s[:, 2:], -1.0, 1.0)
 
-    def run(act, noise=0.0, seed=0):
-        return track(
-            make_env,
-            observations,
-            actions,
-            starts,
-            steps=STEPS,
-            stride=STRIDE,
-            act=act,
-            target_noise=noise,
-            seed=seed,
-        )
-
-    still = run(lambda s, target: np.zeros((len(s), 2)))
-    clean, noisy = run(towards), run(towards, noise=[1.0, 1.0, 0.0, 0.0])
+    still = _track(paths, act=_still)
+    clean, noisy = _track(paths, towards), _track(paths, towards, noise=[1.0, 1.0, 0.0, 0.0])
     assert clean["mean_error"] < still["mean_error"]
     assert noisy["mean_error"] > clean["mean_error"]
-    assert run(towards, noise=[1.0, 1.0, 0.0, 0.0]) == noisy  # seeded
+    assert _track(paths, towards, noise=[1.0, 1.0, 0.0, 0.0]) == noisy  # seeded
     assert noisy["target_noise"] == [1.0, 1.0, 0.0, 0.0]
 
 

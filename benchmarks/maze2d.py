@@ -74,6 +74,9 @@ RUNS = {
 }
 
 
+DEFAULT_PATHS = next(iter(RUNS))
+
+
 def run_name(env_id: str, paths: str) -> str:
     """The checkpoint folder and result-file prefix of one maze trained on one kind of data."""
     return env_id + RUNS[paths][0]
@@ -234,6 +237,21 @@ def _budgets(name: str) -> tuple[int, int, int, int, float]:
     return int(m[1]), int(m[2] or 0), int(m[3] or 0), int(m[4] or 0), float(m[5] or 0)
 
 
+def preset_sets() -> dict[str, str]:
+    """{env_id: run name} of the committed checkpoint sets trained exactly as this script trains
+    today (the `cpu` preset on the default paths, config.json equal field by field): the
+    report's headline rows. A maze without such a set is left out."""
+    found = {}
+    for env_id in MAZES.values():
+        want = json.loads(run_config("cpu", env_id, DEFAULT_PATHS).to_json())
+        base = run_name(env_id, DEFAULT_PATHS)
+        for path in sorted(CHECKPOINTS.glob(f"{base}*/config.json")):
+            if json.loads(path.read_text())["config"] == want:
+                found[env_id] = path.parent.name
+                break
+    return found
+
+
 def collect() -> tuple[dict, dict]:
     """Every evaluation and latency race on disk, keyed by run name (`run_name`):
     ({run: [results in PLAN order]}, {run: race})."""
@@ -261,6 +279,7 @@ def collect() -> tuple[dict, dict]:
 def write_report() -> None:
     """maze2d.json, maze2d.md and the two figures, from every result file under results/maze2d."""
     all_results, races = collect()
+    headline = preset_sets()
     _write(
         RESULTS / "maze2d.json",
         json.dumps({"evaluations": all_results, "latency": races}, indent=2),
@@ -271,6 +290,16 @@ def write_report() -> None:
         "Measured by `python benchmarks/maze2d.py` (see the provenance of every row in",
         "`maze2d.json`: command, git commit, machine, date). The paper's numbers are references,",
         "copied from its Maze2D table, in their own columns; they are not outputs of this code.",
+        "",
+        "## The `cpu` preset as it trains today",
+        "",
+        "The committed set of each maze whose training config is, field by field, the one this",
+        "script trains now (`cpu` preset, per-target episodes, goal inpainted); every other set",
+        "is in the next table.",
+        "",
+        *_headline(all_results, headline),
+        "",
+        "## Every checkpoint set",
         "",
         "| maze | CTP 1 step (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | CTP 1 step, DV accounting (ours) | paper CTP | paper Diffuser | paper RACTD |",
         "|---|---|---|---|---|---|---|---|",
@@ -353,11 +382,36 @@ def write_report() -> None:
             f"{race['device']}, commit {race['git_commit'][:7]}, {race['date']}: "
             f"`{race['command']}`"
         )
-    lines += ["", "## Targets", ""]
+    lines += ["", "## Targets", "", "At the `cpu` preset as it trains today:", ""]
+    lines += _targets({n: all_results[n] for n in headline.values() if n in all_results}, {})
+    lines += ["", "Every set:", ""]
     lines += _targets(all_results, races)
     lines += ["", "![score](maze2d-score.png)", "", "![latency](maze2d-latency.png)", ""]
     _write(RESULTS / "maze2d.md", "\n".join(lines))
     _plots(all_results, races)
+
+
+def _headline(all_results: dict, headline: dict) -> list[str]:
+    """One row per maze: its preset set's CTP 1 and 2 steps and diffusion K = 20, beside the
+    paper's numbers."""
+    lines = [
+        "| maze | set | CTP 1 step (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for env_id in MAZES.values():
+        p = PAPER[env_id]
+        name = headline.get(env_id)
+        if name is None:
+            cells = ["no committed set trains as the preset does today", *["-"] * 3]
+        else:
+            by = {(r["sampler"], r["steps"]): r for r in all_results.get(name, [])}
+            keys = [("ctm", 1), ("ctm", 2), ("diffusion", 20)]
+            cells = [f"`{name}`", *(_cell(by, key) for key in keys)]
+        lines.append(
+            f"| {env_id} | {' | '.join(cells)} | {p['CTP'][0]} ± {p['CTP'][1]} | "
+            f"{p['Diffuser'][0]} ± {p['Diffuser'][1]} | {p['RACTD'][0]} ± {p['RACTD'][1]} |"
+        )
+    return lines
 
 
 def _arrival(r: dict) -> str:
@@ -529,7 +583,7 @@ def main() -> None:
     parser.add_argument("--preset", default="cpu")
     parser.add_argument(
         "--paths",
-        default="goal_inpainting",
+        default=DEFAULT_PATHS,
         choices=list(RUNS),
         help="training data (docs/choices.md)",
     )

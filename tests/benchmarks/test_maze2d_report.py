@@ -177,3 +177,34 @@ def test_runs_with_a_longer_teacher_get_their_own_rows(bench):
     assert f"| {rel} | 80.0 ± 2.0 (n=150) |" in md
     noisy = f"{rel}, trained with noise 0.05 on s_(k+M) | 85.0 ± 2.0 (n=30) |"
     assert noisy in md
+
+
+def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench):
+    def commit_set(name: str, config: dict) -> None:
+        run_dir = bench.CHECKPOINTS / name
+        run_dir.mkdir(parents=True)
+        created = {"device": "CPU", "date": "2026-12-16T00:00:00+00:00"}
+        (run_dir / "config.json").write_text(json.dumps({"config": config, "created": created}))
+
+    today = json.loads(bench.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting").to_json())
+    older = json.loads(json.dumps(today))
+    older["train"]["inverse_dynamics"]["steps"] = 5_000
+    chosen = "maze2d-umaze-v1-goal_inpainting-teacher10000-id20000-idnoise0.02"
+    commit_set("maze2d-umaze-v1-goal_inpainting", older)
+    commit_set(chosen, today)
+    commit_set("maze2d-umaze-v1", today)  # the same config under another paths' name: not it
+    _put(bench, "maze2d-umaze-v1-goal_inpainting-ctm-1", _evaluation("ctm", 1, 99.0, 150, 900.0))
+    _put(bench, f"{chosen}-ctm-1", _evaluation("ctm", 1, 140.0, 150, 900.0))
+    _put(bench, f"{chosen}-ctm-2", _evaluation("ctm", 2, 145.0, 150, 900.0))
+
+    assert bench.preset_sets() == {"maze2d-umaze-v1": chosen}
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    assert (
+        f"| maze2d-umaze-v1 | `{chosen}` | 140.0 ± 2.0 (n=150) | 145.0 ± 2.0 (n=150) | not run | 154.1"
+        in md
+    )
+    assert "| maze2d-medium-v1 | no committed set trains as the preset does today | - |" in md
+    headline, every = md.split("## Targets")[1].split("Every set:")
+    assert "CTP-1 140.0 (n=150) vs paper Diffuser 113.9: met" in headline
+    assert "CTP-1 99.0" not in headline and "CTP-1 99.0 (n=150)" in every

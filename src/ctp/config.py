@@ -187,8 +187,9 @@ def preset(name: str, env_id: str) -> RunConfig:
         ),
         model=TransformerConfig(depth=task.depth),
         # Maze2D's inverse dynamics learns from targets a little off the data, as the planner's
-        # s_{k+M} are (docs/choices.md, "Maze2D inverse dynamics, measured").
-        train=TrainConfig(inverse_dynamics_noise=0.05 if task.domain == "maze2d" else 0.0),
+        # s_{k+M} are, by the task's measured amount (docs/choices.md, "Maze2D inverse
+        # dynamics, measured"); 0 elsewhere.
+        train=TrainConfig(inverse_dynamics_noise=task.inverse_dynamics_noise),
         planner=PlannerConfig(steps=task.inference_steps),
     )
     if name == "paper":

@@ -408,10 +408,14 @@ _SOURCES = {
     "gamma": "not stated in the paper; 0.99 chosen for the critic's Monte-Carlo return",
     "score_mode": "D4RL: normalized sum of sparse rewards over the episode",
     "aliases": "Minari's D4RL/pointmaze datasets (recorded in gymnasium-robotics' frame)",
+    "inverse_dynamics_noise": "not in the paper; measured here per maze, 0.01 to 0.1 "
+    "(docs/choices.md, 'Maze2D inverse dynamics, measured')",
 }
 
 
-def _task(name: str, maze: str, ref_min: float, ref_max: float, alias: str) -> TaskInfo:
+def _task(
+    name: str, maze: str, ref_min: float, ref_max: float, alias: str, id_noise: float
+) -> TaskInfo:
     return TaskInfo(
         name=name,
         domain="maze2d",
@@ -426,6 +430,7 @@ def _task(name: str, maze: str, ref_min: float, ref_max: float, alias: str) -> T
         depth=2,
         inference_steps=1,
         gamma=0.99,
+        inverse_dynamics_noise=id_noise,
         score_mode="sum",
         aliases=(alias,),
         sources=dict(_SOURCES),
@@ -434,9 +439,9 @@ def _task(name: str, maze: str, ref_min: float, ref_max: float, alias: str) -> T
 
 
 TASKS: tuple[TaskInfo, ...] = (
-    _task("maze2d-umaze-v1", "umaze", 23.85, 161.86, "D4RL/pointmaze/umaze-v2"),
-    _task("maze2d-medium-v1", "medium", 13.13, 277.39, "D4RL/pointmaze/medium-v2"),
-    _task("maze2d-large-v1", "large", 6.7, 273.99, "D4RL/pointmaze/large-v2"),
+    _task("maze2d-umaze-v1", "umaze", 23.85, 161.86, "D4RL/pointmaze/umaze-v2", 0.02),
+    _task("maze2d-medium-v1", "medium", 13.13, 277.39, "D4RL/pointmaze/medium-v2", 0.02),
+    _task("maze2d-large-v1", "large", 6.7, 273.99, "D4RL/pointmaze/large-v2", 0.05),
 )
 MAZE_OF_TASK = {
     "maze2d-umaze-v1": "umaze",

@@ -43,6 +43,9 @@ class TaskInfo:
     depth: int  # Transformer depth
     inference_steps: int  # CTM jumps at inference (paper: 1 for Maze2D, 2 elsewhere)
     gamma: float = 0.99  # discount of the critic's Monte-Carlo return
+    # Std of the Gaussian noise on the normalised s_{k+M} the inverse dynamics trains on (the
+    # presets' `train.inverse_dynamics_noise`; 0 where not measured).
+    inverse_dynamics_noise: float = 0.0
     score_mode: ScoreMode = "sum"  # sum of rewards | kitchen subtasks clipped to 4 | success 0/1
     aliases: tuple[str, ...] = ()  # Minari ids and other names for the same task
     sources: dict[str, str] = field(default_factory=dict)  # field -> where its value comes from

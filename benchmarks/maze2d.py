@@ -238,15 +238,19 @@ def _budgets(name: str) -> tuple[int, int, int, int, float]:
 
 
 def preset_sets() -> dict[str, str]:
-    """{env_id: run name} of the committed checkpoint sets trained exactly as this script trains
-    today (the `cpu` preset on the default paths, config.json equal field by field): the
-    report's headline rows. A maze without such a set is left out."""
+    """{env_id: run name} of the committed checkpoint sets trained as this script trains today
+    (the `cpu` preset on the default paths; config.json the same in every field but the
+    device, as a resumed run must be): the report's headline rows. A maze without such a set
+    is left out."""
+    from ctp.config import RunConfig
+
     found = {}
     for env_id in MAZES.values():
-        want = json.loads(run_config("cpu", env_id, DEFAULT_PATHS).to_json())
+        want = run_config("cpu", env_id, DEFAULT_PATHS)
         base = run_name(env_id, DEFAULT_PATHS)
         for path in sorted(CHECKPOINTS.glob(f"{base}*/config.json")):
-            if json.loads(path.read_text())["config"] == want:
+            config = json.loads(path.read_text())["config"]
+            if RunConfig.from_json(json.dumps(config)).trains_as(want):
                 found[env_id] = path.parent.name
                 break
     return found
@@ -293,9 +297,9 @@ def write_report() -> None:
         "",
         "## The `cpu` preset as it trains today",
         "",
-        "The committed set of each maze whose training config is, field by field, the one this",
-        "script trains now (`cpu` preset, per-target episodes, goal inpainted); every other set",
-        "is in the next table.",
+        "The committed set of each maze whose training config is, in every field but the device,",
+        "the one this script trains now (`cpu` preset, per-target episodes, goal inpainted);",
+        "every other set is in the next table.",
         "",
         *_headline(all_results, headline),
         "",

@@ -153,6 +153,11 @@ class RunConfig:
     def from_json(cls, text: str) -> RunConfig:
         return _from_dict(cls, json.loads(text))
 
+    def trains_as(self, other: RunConfig) -> bool:
+        """Whether a run folder written with this config resumes under `other`: the same in
+        every field but the device, which is where a run trains, not what it trains."""
+        return replace(self, train=replace(self.train, device=other.train.device)) == other
+
 
 def _from_dict(cls, data):
     """Rebuild a (nested) frozen dataclass from asdict() output."""

@@ -191,7 +191,7 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     older["train"]["inverse_dynamics"]["steps"] = 5_000
     chosen = "maze2d-umaze-v1-goal_inpainting-teacher10000-id20000-idnoise0.02"
     commit_set("maze2d-umaze-v1-goal_inpainting", older)
-    commit_set(chosen, today)
+    commit_set(chosen, today | {"train": today["train"] | {"device": "cuda"}})  # trained elsewhere
     commit_set("maze2d-umaze-v1", today)  # the same config under another paths' name: not it
     _put(bench, "maze2d-umaze-v1-goal_inpainting-ctm-1", _evaluation("ctm", 1, 99.0, 150, 900.0))
     _put(bench, f"{chosen}-ctm-1", _evaluation("ctm", 1, 140.0, 150, 900.0))

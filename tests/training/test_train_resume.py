@@ -1,5 +1,6 @@
 """Training writes a self-describing run folder, resumes after SIGKILL to the same weights, stops on NaN."""
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -99,3 +100,11 @@ def test_a_different_config_in_the_same_folder_is_refused(tmp_path, umaze_datase
     train(tiny_config(3), umaze_dataset, tmp_path / "run", stages=("critic",), progress=False)
     with pytest.raises(CTPError, match="different configuration"):
         train(tiny_config(4), umaze_dataset, tmp_path / "run", progress=False)
+
+
+def test_a_run_resumes_on_another_device_but_not_with_other_settings():
+    cfg = tiny_config(3)
+    moved = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, device="cuda"))
+    assert cfg.trains_as(moved) and moved.trains_as(cfg)
+    reseeded = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=1))
+    assert not cfg.trains_as(reseeded)

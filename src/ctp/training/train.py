@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -66,10 +65,9 @@ def _prepare_run_dir(
     has_config = config_path.is_file()
     if has_config:
         old = json.loads(config_path.read_text()).get("config")
-        # Rebuilt, so a folder written before a field existed compares with that field's default;
-        # the device is where a run trains, not what it trains, so it may change on resume.
+        # Rebuilt, so a folder written before a field existed compares with that field's default.
         old = None if old is None else RunConfig.from_json(json.dumps(old))
-        if old is None or replace(old, train=replace(old.train, device=cfg.train.device)) != cfg:
+        if old is None or not old.trains_as(cfg):
             raise CTPError(
                 f"{run_dir} already holds a run with a different configuration; "
                 "pass a new --out folder (or the same options to resume)"

@@ -104,7 +104,7 @@ def main() -> None:
         default=0.0,
         help="train.inverse_dynamics_noise (with --inverse-dynamics-steps; 0, the data's own "
         "targets, unless given, so that the commands recorded in the committed runs re-make "
-        "them; the Maze2D presets' own default is 0.02)",
+        "them; the Maze2D presets' own default is the task table's, 0.02 or 0.05 per maze)",
     )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--paths", choices=list(RUNS), default="goal_inpainting")

@@ -86,7 +86,7 @@ def test_old_run_configs_load_with_the_absolute_noiseless_default():
     old = RunConfig.from_json(json.dumps(data))
     assert old.heads.inverse_dynamics_relative == old.heads.inverse_dynamics_target_dims == 0
     assert old.train.inverse_dynamics_noise == 0.0  # a run from before the switch had none
-    assert cfg.train.inverse_dynamics_noise == 0.02  # the U-Maze presets' default now
+    assert cfg.train.inverse_dynamics_noise == 0.02  # the tiny U-Maze preset's default now
     assert old == dataclasses.replace(
         cfg, train=dataclasses.replace(cfg.train, inverse_dynamics_noise=0.0)
     )
@@ -113,7 +113,7 @@ def test_a_run_trains_and_reloads_both_switches(tmp_path, umaze_dataset):
     ("name", "env_id", "noise"),
     [
         ("paper", "maze2d-large-v1", 0.05),
-        ("cpu", "maze2d-umaze-v1", 0.02),  # the best of 0.01 / 0.02 / 0.05 on each maze
+        ("cpu", "maze2d-umaze-v1", 0.02),  # per maze, the best amount measured on it
         ("cpu", "maze2d-medium-v1", 0.02),
         ("cpu", "maze2d-large-v1", 0.05),
         ("tiny", "maze2d-umaze-v1", 0.02),

@@ -26,7 +26,17 @@ from pathlib import Path
 
 import numpy as np
 
-from maze2d import CHECKPOINTS, MAZES, PLAN, RESULTS, RUNS, _split, _write, run_name
+from maze2d import (
+    CHECKPOINTS,
+    DEFAULT_PATHS,
+    MAZES,
+    PLAN,
+    RESULTS,
+    RUNS,
+    _split,
+    _write,
+    run_name,
+)
 
 OUT = RESULTS / "maze2d-plans"
 REPORT = RESULTS / "maze2d-plans.md"
@@ -226,7 +236,7 @@ def _plot(rows: list[dict]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--mazes", nargs="+", choices=list(MAZES), default=list(MAZES))
-    parser.add_argument("--paths", nargs="+", choices=list(RUNS), default=["goal_inpainting"])
+    parser.add_argument("--paths", nargs="+", choices=list(RUNS), default=[DEFAULT_PATHS])
     parser.add_argument("--evals", nargs="*", choices=PLAN, default=PLAN)
     parser.add_argument("--starts", type=int, default=60, help="start states per check")
     parser.add_argument("--runs", nargs="+", help="run folder names (instead of --paths)")

@@ -16,7 +16,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from maze2d import CHECKPOINTS, MAZES, RUNS, run_config, run_name
+from maze2d import CHECKPOINTS, DEFAULT_PATHS, MAZES, RUNS, run_config, run_name
 
 
 def scaled_name(
@@ -107,7 +107,7 @@ def main() -> None:
         "them; the Maze2D presets' own default is the task table's, 0.02 or 0.05 per maze)",
     )
     parser.add_argument("--preset", default="cpu")
-    parser.add_argument("--paths", choices=list(RUNS), default="goal_inpainting")
+    parser.add_argument("--paths", choices=list(RUNS), default=DEFAULT_PATHS)
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
     args = parser.parse_args()
     if args.teacher_steps < 1 or args.snapshot_every < 1:

@@ -16,11 +16,16 @@ and plans with the maze's goal (zero velocity) inpainted at plan index H - 1, af
 Maze2D convention; `joined` (no suffix; the default before that set was measured) trains on the
 data joined into one trajectory and plans with the first state fixed only; `goal_arrivals`
 trains on DV's goal-arrival paths, and `goal_arrivals_id_episodes` also trains the inverse
-dynamics on the uncut episodes.
+dynamics on the uncut episodes. Each maze's checkpoints are the committed set trained with
+today's settings where there is one (found by its config.json), else its folder for `--paths`.
+An evaluation re-run from other start seeds (`--seed N`, written to
+`<run>-<evaluation>-seed<N>.json`) is reported beside the first: the same checkpoints on episodes
+that no setting was picked on.
 
     python benchmarks/maze2d.py --mazes umaze --preset cpu
     python benchmarks/maze2d.py --mazes medium --paths goal_arrivals --evals ctm-1
     python benchmarks/maze2d.py --mazes medium --paths joined --evals ctm-1 ctm-2
+    python benchmarks/maze2d.py --mazes large --evals ctm-1 --seed 1000 --no-latency
     python benchmarks/maze2d.py --report-only
 """
 
@@ -147,9 +152,12 @@ def run_maze(env_id: str, args) -> None:
     dataset = args.data_dir / f"{env_id}.hdf5"
     if not dataset.is_file():
         generate_maze2d(env_id, dataset, seed=0, progress=True)
-    name = run_name(env_id, args.paths)
+    cfg = run_config(args.preset, env_id, args.paths)
+    # The committed set trained this way if there is one (its stages are done: train() checks
+    # its config and skips them), else the maze's folder for these paths.
+    name = trained_set(cfg, env_id, args.paths) or run_name(env_id, args.paths)
     run_dir = CHECKPOINTS / name
-    train(run_config(args.preset, env_id, args.paths), dataset, run_dir, progress=True)
+    train(cfg, dataset, run_dir, progress=True)
     OUT.mkdir(parents=True, exist_ok=True)
     race = OUT / f"{name}-latency.json"
     if args.latency and (args.rerun_latency or not race.is_file()):
@@ -157,7 +165,7 @@ def run_maze(env_id: str, args) -> None:
     write_report()
     for evaluation in args.evals:
         sampler, steps = _split(evaluation)
-        out = OUT / f"{name}-{evaluation}.json"
+        out = OUT / f"{name}-{evaluation}{f'-seed{args.seed}' if args.seed else ''}.json"
         if out.is_file():
             continue
         r, _, png = evaluate_run(
@@ -166,12 +174,12 @@ def run_maze(env_id: str, args) -> None:
             sampler=sampler,
             steps=steps,
             num_envs=args.envs,
-            seed=0,
+            seed=args.seed,
             device=args.device,
             out=out,
             plot=True,
         )
-        if png is not None and evaluation == "ctm-1":
+        if png is not None and evaluation == "ctm-1" and not args.seed:
             shutil.copy(png, RESULTS / f"{name}-ctp-1.png")
         write_report()
         print(f"{name} {evaluation}: {r['normalized_score']}", flush=True)
@@ -237,22 +245,33 @@ def _budgets(name: str) -> tuple[int, int, int, int, float]:
     return int(m[1]), int(m[2] or 0), int(m[3] or 0), int(m[4] or 0), float(m[5] or 0)
 
 
-def preset_sets() -> dict[str, str]:
-    """{env_id: run name} of the committed checkpoint sets trained as this script trains today
-    (the `cpu` preset on the default paths; config.json the same in every field but the
-    device, as a resumed run must be): the report's headline rows. A maze without such a set
-    is left out."""
+def trained_set(want, env_id: str, paths: str) -> str | None:
+    """The committed checkpoint set of `env_id` on `paths` (its own folder or one retrained by
+    maze2d_scale.py) whose config.json is `want` in every field but the device, as a resumed
+    run must be; None if there is none."""
     from ctp.config import RunConfig
 
+    base = run_name(env_id, paths)
+    longer = re.compile(re.escape(base) + TEACHER_SUFFIX.pattern)
+    for path in sorted(CHECKPOINTS.glob(f"{base}*/config.json")):
+        name = path.parent.name
+        if name != base and not longer.fullmatch(name):
+            continue  # a set of other paths whose name starts the same
+        config = json.loads(path.read_text())["config"]
+        if RunConfig.from_json(json.dumps(config)).trains_as(want):
+            return name
+    return None
+
+
+def preset_sets() -> dict[str, str]:
+    """{env_id: run name} of the committed checkpoint sets trained as this script trains today
+    (the `cpu` preset on the default paths): the report's headline rows. A maze without such
+    a set is left out."""
     found = {}
     for env_id in MAZES.values():
-        want = run_config("cpu", env_id, DEFAULT_PATHS)
-        base = run_name(env_id, DEFAULT_PATHS)
-        for path in sorted(CHECKPOINTS.glob(f"{base}*/config.json")):
-            config = json.loads(path.read_text())["config"]
-            if RunConfig.from_json(json.dumps(config)).trains_as(want):
-                found[env_id] = path.parent.name
-                break
+        name = trained_set(run_config("cpu", env_id, DEFAULT_PATHS), env_id, DEFAULT_PATHS)
+        if name is not None:
+            found[env_id] = name
     return found
 
 
@@ -286,7 +305,14 @@ def write_report() -> None:
     headline = preset_sets()
     _write(
         RESULTS / "maze2d.json",
-        json.dumps({"evaluations": all_results, "latency": races}, indent=2),
+        json.dumps(
+            {
+                "evaluations": all_results,
+                "reseeded": {n: rows for n in all_results if (rows := _reseeded(n))},
+                "latency": races,
+            },
+            indent=2,
+        ),
     )
     lines = [
         "# Maze2D benchmark",
@@ -345,24 +371,26 @@ def write_report() -> None:
     lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]
     lines += [
-        "| maze | sampler | steps | NFE | episodes | normalized score | DV accounting | success | first arrival | stays | decision ms (E envs x processes) | wall min | commit | machine | date |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| maze | sampler | steps | NFE | episodes | seeds | normalized score | DV accounting | success | first arrival | stays | decision ms (E envs x processes) | wall min | commit | machine | date |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     commands = []
     for name, results in all_results.items():
-        for r in [*results, *_timing_runs(name)]:
+        for r in [*results, *_timing_runs(name), *_reseeded(name)]:
             latched = (
                 _fmt(r["normalized_score_latched"]) if "normalized_score_latched" in r else "-"
             )
             lines.append(
                 f"| {_label(name)} | {r['sampler']} | {r['steps']} | {r['nfe_per_decision']} | "
-                f"{r['episodes']} | {_fmt(r['normalized_score'])} | {latched} | "
+                f"{r['episodes']} | {_seeds(r)} | {_fmt(r['normalized_score'])} | {latched} | "
                 f"{r['success_rate']:.2f} | {_arrival(r)} | "
                 f"{r['latency_ms']['median']:.1f} ({r['num_envs']} x {r.get('processes', 1)}) | "
                 f"{r['wall_seconds'] / 60:.1f} | {r['git_commit'][:7]} | {r['device']} | "
                 f"{r['date'][:10]} |"
             )
-            commands.append(f"- {_label(name)}, {r['sampler']} {r['steps']}: `{r['command']}`")
+            commands.append(
+                f"- {_label(name)}, {r['sampler']} {r['steps']}, seeds {_seeds(r)}: `{r['command']}`"
+            )
     lines += [
         "",
         "The normalized score is D4RL's: the sum of the sparse rewards over the whole episode, so",
@@ -392,25 +420,33 @@ def write_report() -> None:
     lines += _targets(all_results, races)
     lines += ["", "![score](maze2d-score.png)", "", "![latency](maze2d-latency.png)", ""]
     _write(RESULTS / "maze2d.md", "\n".join(lines))
-    _plots(all_results, races)
+    _plots(all_results, races, set(headline.values()))
 
 
 def _headline(all_results: dict, headline: dict) -> list[str]:
-    """One row per maze: its preset set's CTP 1 and 2 steps and diffusion K = 20, beside the
-    paper's numbers."""
+    """One row per maze: its preset set's CTP 1 and 2 steps and diffusion K = 20, and CTP 1 step
+    re-run on other start seeds, beside the paper's numbers."""
     lines = [
-        "| maze | set | CTP 1 step (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
-        "|---|---|---|---|---|---|---|---|",
+        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id in MAZES.values():
         p = PAPER[env_id]
         name = headline.get(env_id)
         if name is None:
-            cells = ["no committed set trains as the preset does today", *["-"] * 3]
+            cells = ["no committed set trains as the preset does today", *["-"] * 4]
         else:
             by = {(r["sampler"], r["steps"]): r for r in all_results.get(name, [])}
-            keys = [("ctm", 1), ("ctm", 2), ("diffusion", 20)]
-            cells = [f"`{name}`", *(_cell(by, key) for key in keys)]
+            reseeded = "; ".join(
+                f"{_fmt(r['normalized_score'])} (n={r['episodes']}, seeds {_seeds(r)})"
+                for r in _reseeded(name, "ctm-1")
+            )
+            cells = [
+                f"`{name}`",
+                _cell(by, ("ctm", 1)),
+                reseeded or "not run",
+                *(_cell(by, key) for key in [("ctm", 2), ("diffusion", 20)]),
+            ]
         lines.append(
             f"| {env_id} | {' | '.join(cells)} | {p['CTP'][0]} ± {p['CTP'][1]} | "
             f"{p['Diffuser'][0]} ± {p['Diffuser'][1]} | {p['RACTD'][0]} ± {p['RACTD'][1]} |"
@@ -489,6 +525,12 @@ def _targets(all_results: dict, races: dict) -> list[str]:
             f"- {_label(name)}: CTP-1 {ours:.1f} (n={ctp['episodes']}) vs paper Diffuser {diffuser}: "
             f"{_verdict(ours >= diffuser, diffuser - ours)}"
         )
+        for r in _reseeded(name, "ctm-1"):
+            again = r["normalized_score"]["mean"]
+            out.append(
+                f"- {_label(name)}: CTP-1 on seeds {_seeds(r)} {again:.1f} (n={r['episodes']}) vs "
+                f"paper Diffuser {diffuser}: {_verdict(again >= diffuser, diffuser - again)}"
+            )
         if ("diffusion", 20) in by:
             d20 = by[("diffusion", 20)]
             n, d20_mean = d20["episodes"], d20["normalized_score"]["mean"]
@@ -516,6 +558,27 @@ def _targets(all_results: dict, races: dict) -> list[str]:
     return out
 
 
+def _reseeded(name: str, evaluation: str = "*") -> list[dict]:
+    """Evaluations of `name` re-run from other start seeds (`--seed N`, or `ctp evaluate --seed
+    N` written to results/maze2d/<run>-<evaluation>-seed<N>.json), in PLAN and seed order: the
+    same checkpoints on episodes that no setting was picked on."""
+    pattern = re.compile(re.escape(name) + r"-(ctm-\d+|diffusion-\d+)-seed(\d+)\.json")
+    found = [
+        (m, p)
+        for p in OUT.glob(f"{name}-{evaluation}-seed*.json")
+        if (m := pattern.fullmatch(p.name))
+    ]
+    found = [(m, p) for m, p in found if m[1] in PLAN]
+    found.sort(key=lambda mp: (PLAN.index(mp[0][1]), int(mp[0][2])))
+    return [json.loads(p.read_text()) for _, p in found]
+
+
+def _seeds(r: dict) -> str:
+    """The start seeds of an evaluation's episodes: episode i starts from seed + i."""
+    first = r.get("seed", 0)
+    return f"{first}-{first + r['episodes'] - 1}"
+
+
 def _timing_runs(name: str) -> list[dict]:
     """Re-runs of the CTP-1 evaluation under torchrun: results/maze2d/<run>-ctm-1-procs<K>.json."""
     return [json.loads(p.read_text()) for p in sorted(OUT.glob(f"{name}-ctm-1-procs*.json"))]
@@ -541,43 +604,68 @@ def _eval_time_targets(name: str, ctp: dict) -> list[str]:
     return out
 
 
-def _plots(all_results: dict, races: dict) -> None:
+def _short(name: str) -> str:
+    """A run's name without its maze: the legend label of its curve."""
+    return name.removeprefix(_env(name)).lstrip("-") or "joined"
+
+
+def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
+    """maze2d-score.png: per maze, normalized score against denoising steps for the headline
+    set and each set evaluated at more than one setting (other single points are in the
+    tables only);
+    maze2d-latency.png: decision latency against steps for every latency race. Log x-axis,
+    both samplers on each."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    for kind, ylabel, filename in (
-        ("score", "normalized score", "maze2d-score.png"),
-        ("latency", "decision latency (ms, 1 env x 50 candidates)", "maze2d-latency.png"),
-    ):
-        fig, ax = plt.subplots(figsize=(6, 4))
+    markers = {"ctm": "o", "diffusion": "s"}
+    fig, axes = plt.subplots(1, len(MAZES), figsize=(15, 4.5), sharey=True)
+    for ax, env_id in zip(axes, MAZES.values(), strict=True):
         for name, results in all_results.items():
-            for sampler, marker in (("ctm", "o"), ("diffusion", "s")):
+            if _env(name) != env_id or (len(results) < 2 and name not in headline):
+                continue
+            for sampler, marker in markers.items():
                 rows = sorted(
                     (r for r in results if r["sampler"] == sampler), key=lambda r: r["steps"]
                 )
-                if not rows:
-                    continue
-                xs = [r["steps"] for r in rows]
-                if kind == "score":
-                    ys = [r["normalized_score"]["mean"] for r in rows]
-                    err = [r["normalized_score"]["stderr"] for r in rows]
-                    ax.errorbar(xs, ys, yerr=err, marker=marker, label=f"{_label(name)} {sampler}")
-                elif name in races:
-                    lat = races[name]["latency_ms"]
-                    ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
-                    ax.plot(xs, ys, marker=marker, label=f"{_label(name)} {sampler}")
+                if rows:
+                    ax.errorbar(
+                        [r["steps"] for r in rows],
+                        [r["normalized_score"]["mean"] for r in rows],
+                        yerr=[r["normalized_score"]["stderr"] for r in rows],
+                        marker=marker,
+                        capsize=2,
+                        label=f"{_short(name)}{' (headline)' if name in headline else ''}: {sampler}",
+                    )
+        ax.set_title(env_id)
         ax.set_xscale("log")
-        if kind == "latency":
-            ax.set_yscale("log")
-        ax.set_xlabel("denoising steps N (CTM jumps or Heun steps K)")
-        ax.set_ylabel(ylabel)
+        ax.set_xlim(0.8, 50)  # every panel on PLAN's 1 .. 40 steps
+        ax.set_xlabel("steps (CTM jumps or Heun steps K)")
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(RESULTS / filename, dpi=120)
-        plt.close(fig)
+            ax.legend(fontsize=6)
+    axes[0].set_ylabel("normalized score (D4RL)")
+    fig.tight_layout()
+    fig.savefig(RESULTS / "maze2d-score.png", dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, race in races.items():
+        lat = race["latency_ms"]
+        for sampler, marker in markers.items():
+            xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
+            ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
+            ax.plot(xs, ys, marker=marker, label=f"{_env(name)} {_short(name)}: {sampler}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("steps (CTM jumps or Heun steps K)")
+    ax.set_ylabel("decision latency (ms, 1 env x 50 candidates)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "maze2d-latency.png", dpi=120)
+    plt.close(fig)
 
 
 def main() -> None:
@@ -592,6 +680,12 @@ def main() -> None:
         help="training data (docs/choices.md)",
     )
     parser.add_argument("--episodes", type=int, default=150)
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="episode i starts from seed + i; other than 0 writes <run>-<evaluation>-seed<N>.json",
+    )
     parser.add_argument("--expensive-episodes", type=int, default=30)
     parser.add_argument("--expensive-from", type=int, default=10, help="diffusion K from which")
     parser.add_argument("--envs", type=int, default=16, help="environments stepped together")

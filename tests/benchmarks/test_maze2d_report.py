@@ -120,7 +120,7 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert "CPU, commit abcdef0, 2026-12-12: `benchmarks/maze2d.py --evals`" in md
     assert "| 15.0 | abcdef0 | CPU | 2026-12-12 |" in md  # commit, machine and date of a row
     assert (
-        "- maze2d-umaze-v1, joined trajectory, diffusion 20: `ctp evaluate run --sampler diffusion --steps 20`"
+        "- maze2d-umaze-v1, joined trajectory, diffusion 20, seeds 0-29: `ctp evaluate run --sampler diffusion --steps 20`"
         in md
     )
     assert (bench.RESULTS / "maze2d-score.png").stat().st_size > 0
@@ -196,15 +196,83 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     _put(bench, "maze2d-umaze-v1-goal_inpainting-ctm-1", _evaluation("ctm", 1, 99.0, 150, 900.0))
     _put(bench, f"{chosen}-ctm-1", _evaluation("ctm", 1, 140.0, 150, 900.0))
     _put(bench, f"{chosen}-ctm-2", _evaluation("ctm", 2, 145.0, 150, 900.0))
+    fresh = _evaluation("ctm", 1, 110.0, 150, 900.0) | {"seed": 1000}
+    fresh["command"] = "ctp evaluate run --sampler ctm --steps 1 --seed 1000"
+    _put(bench, f"{chosen}-ctm-1-seed1000", fresh)
+    _put(bench, f"{chosen}-ctm-1-seed200", _evaluation("ctm", 1, 150.0, 30, 900.0) | {"seed": 200})
 
     assert bench.preset_sets() == {"maze2d-umaze-v1": chosen}
     bench.write_report()
     md = (bench.RESULTS / "maze2d.md").read_text()
     assert (
-        f"| maze2d-umaze-v1 | `{chosen}` | 140.0 ± 2.0 (n=150) | 145.0 ± 2.0 (n=150) | not run | 154.1"
-        in md
+        f"| maze2d-umaze-v1 | `{chosen}` | 140.0 ± 2.0 (n=150) | 150.0 ± 2.0 (n=30, seeds 200-229); "
+        "110.0 ± 2.0 (n=150, seeds 1000-1149) | 145.0 ± 2.0 (n=150) | not run | 154.1" in md
     )
-    assert "| maze2d-medium-v1 | no committed set trains as the preset does today | - |" in md
+    assert "| maze2d-medium-v1 | no committed set trains as the preset does today | - | - |" in md
     headline, every = md.split("## Targets")[1].split("Every set:")
     assert "CTP-1 140.0 (n=150) vs paper Diffuser 113.9: met" in headline
+    assert (
+        "CTP-1 on seeds 1000-1149 110.0 (n=150) vs paper Diffuser 113.9: missed by 3.9" in headline
+    )
     assert "CTP-1 99.0" not in headline and "CTP-1 99.0 (n=150)" in every
+    # every evaluation carries its seeds; the re-run sits beside the set's other rows
+    assert "| ctm | 1 | 1 | 150 | 1000-1149 | 110.0 ± 2.0 |" in md
+    assert "| ctm | 2 | 2 | 150 | 0-149 | 145.0 ± 2.0 |" in md
+    assert "ctm 1, seeds 1000-1149: `ctp evaluate run --sampler ctm --steps 1 --seed 1000`" in md
+    report = json.loads((bench.RESULTS / "maze2d.json").read_text())
+    assert [r["seed"] for r in report["reseeded"][chosen]] == [200, 1000]
+    assert [r["steps"] for r in report["evaluations"][chosen]] == [1, 2]  # re-runs kept apart
+
+
+def test_the_script_evaluates_the_set_trained_as_it_trains_and_names_reseeded_runs(
+    bench, tmp_path, monkeypatch
+):
+    import argparse
+
+    import ctp.eval.workflow
+    import ctp.training.train
+
+    config = json.loads(bench.run_config("cpu", "maze2d-large-v1", "goal_inpainting").to_json())
+    chosen = "maze2d-large-v1-goal_inpainting-teacher10000-id20000-idnoise0.05"
+    for name, noise in ((chosen, 0.05), (f"{chosen[:-4]}0.03", 0.03)):
+        run_dir = bench.CHECKPOINTS / name
+        run_dir.mkdir(parents=True)
+        cfg = json.loads(json.dumps(config))
+        cfg["train"]["inverse_dynamics_noise"] = noise
+        (run_dir / "config.json").write_text(json.dumps({"config": cfg, "created": {}}))
+    trained, evaluated = [], []
+
+    def fake_evaluate(run_dir, **kwargs):
+        evaluated.append((Path(run_dir).name, kwargs["seed"], Path(kwargs["out"]).name))
+        result = _evaluation("ctm", 1, 120.0, 150, 900.0) | {"seed": kwargs["seed"]}
+        Path(kwargs["out"]).write_text(json.dumps(result))
+        return result, kwargs["out"], None
+
+    monkeypatch.setattr(
+        ctp.training.train,
+        "train",
+        lambda cfg, data, run_dir, **_: trained.append(Path(run_dir).name),
+    )
+    monkeypatch.setattr(ctp.eval.workflow, "evaluate_run", fake_evaluate)
+    (tmp_path / "maze2d-large-v1.hdf5").write_bytes(b"")  # present: not regenerated
+    args = argparse.Namespace(
+        preset="cpu",
+        paths="goal_inpainting",
+        data_dir=tmp_path,
+        latency=False,
+        rerun_latency=False,
+        evals=["ctm-1"],
+        episodes=150,
+        expensive_episodes=30,
+        expensive_from=10,
+        envs=5,
+        device="cpu",
+        seed=1000,
+    )
+    bench.run_maze("maze2d-large-v1", args)
+    assert trained == [chosen]
+    assert evaluated == [(chosen, 1000, f"{chosen}-ctm-1-seed1000.json")]
+    bench.run_maze("maze2d-large-v1", args)  # the file is there: not evaluated again
+    assert len(evaluated) == 1
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    assert "| 120.0 ± 2.0 (n=150, seeds 1000-1149) |" in md  # the headline's other-seeds cell

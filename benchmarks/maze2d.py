@@ -187,7 +187,8 @@ def run_maze(env_id: str, args) -> None:
 
 def latency_race(env_id: str, run_dir: Path, args) -> dict:
     """One decision, 1 environment x 50 candidates: CTP (1, 2 steps) vs diffusion (every K),
-    with --latency-threads torch threads (the provenance's device names how many)."""
+    with --latency-threads torch threads (the provenance's device names how many); with
+    --latency-bf16 the same again under bf16 autocast, in the same run (key "bf16")."""
     from ctp.eval.latency import component_costs, measure_latency
     from ctp.models import load_run
     from ctp.planning.planner import Planner
@@ -199,23 +200,31 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
         models = load_run(run_dir, device=args.device)
         # (1, obs_dim); a goal-inpainted run's planner inpaints the maze's goal itself
         obs = _make(env_id).reset(seed=0)[0][None].astype(np.float32)
-        rows = {}
-        for name in PLAN:
-            sampler, steps = _split(name)
-            planner = Planner(
-                models, sampler=sampler, steps=steps, candidates=50, device=args.device
+
+        def race(amp: bool) -> dict:
+            rows = {}
+            for name in PLAN:
+                sampler, steps = _split(name)
+                planner = Planner(
+                    models, sampler=sampler, steps=steps, candidates=50, device=args.device, amp=amp
+                )
+                rows[name] = measure_latency(planner, obs, warmup=3, repeats=10)
+            ctp = Planner(
+                models, sampler="ctm", steps=1, candidates=50, device=args.device, amp=amp
             )
-            rows[name] = measure_latency(planner, obs, warmup=3, repeats=10)
-        ctp = Planner(models, sampler="ctm", steps=1, candidates=50, device=args.device)
-        c = component_costs(ctp, 1)["c"]
-        return {
-            "env": env_id,
-            "latency_ms": rows,
-            "c": c,
-            "ratio_20_over_1": rows["diffusion-20"]["median_ms"] / rows["ctm-1"]["median_ms"],
-            "ratio_ceiling": (39 + c) / (1 + c),
-            **provenance(args.device),
-        }
+            with ctp._autocast():
+                c = component_costs(ctp, 1)["c"]
+            return {
+                "latency_ms": rows,
+                "c": c,
+                "ratio_20_over_1": rows["diffusion-20"]["median_ms"] / rows["ctm-1"]["median_ms"],
+                "ratio_ceiling": (39 + c) / (1 + c),
+            }
+
+        measured = {"env": env_id, **race(amp=False)}
+        if args.latency_bf16:
+            measured["bf16"] = race(amp=True)
+        return measured | provenance(args.device)
     finally:
         torch.set_num_threads(threads)
 
@@ -406,14 +415,15 @@ def write_report() -> None:
     ]
     lines += ["", "## Latency, 1 environment x 50 candidates", ""]
     for name, race in races.items():
-        lat = race["latency_ms"]
-        lines.append(
-            f"- {_label(name)}: CTP-1 {lat['ctm-1']['median_ms']:.1f} ms, diffusion-20 "
-            f"{lat['diffusion-20']['median_ms']:.1f} ms, ratio {race['ratio_20_over_1']:.1f}x "
-            f"(ceiling (39 + c) / (1 + c) = {race['ratio_ceiling']:.1f}x with c = {race['c']:.3f}); "
-            f"{race['device']}, commit {race['git_commit'][:7]}, {race['date']}: "
-            f"`{race['command']}`"
-        )
+        for precision, r in _precisions(race):
+            lat = r["latency_ms"]
+            lines.append(
+                f"- {_label(name)}, {precision}: CTP-1 {lat['ctm-1']['median_ms']:.1f} ms, "
+                f"diffusion-20 {lat['diffusion-20']['median_ms']:.1f} ms, ratio "
+                f"{r['ratio_20_over_1']:.1f}x (ceiling (39 + c) / (1 + c) = "
+                f"{r['ratio_ceiling']:.1f}x with c = {r['c']:.3f}); {race['device']}, commit "
+                f"{race['git_commit'][:7]}, {race['date']}: `{race['command']}`"
+            )
     lines += ["", "## Targets", "", "At the `cpu` preset as it trains today:", ""]
     lines += _targets({n: all_results[n] for n in headline.values() if n in all_results}, {})
     lines += ["", "Every set:", ""]
@@ -547,14 +557,15 @@ def _targets(all_results: dict, races: dict) -> list[str]:
         if name == "maze2d-umaze-v1":  # the target times the benchmark's own checkpoints
             out += _eval_time_targets(name, ctp)
     for name, race in races.items():
-        ratio, ceiling = race["ratio_20_over_1"], race["ratio_ceiling"]
-        ctp_ms = race["latency_ms"]["ctm-1"]["median_ms"]
-        need = max(30.0, 0.9 * ceiling)
-        out.append(
-            f"- {_label(name)}: latency ratio {ratio:.1f}x (target >= 30x and >= 90 % of {ceiling:.1f}x: "
-            f"{_verdict(ratio >= need, need - ratio, 'x')}); CTP-1 {ctp_ms:.1f} ms "
-            f"(target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')})"
-        )
+        for precision, r in _precisions(race):
+            ratio, ceiling = r["ratio_20_over_1"], r["ratio_ceiling"]
+            ctp_ms = r["latency_ms"]["ctm-1"]["median_ms"]
+            need = max(30.0, 0.9 * ceiling)
+            out.append(
+                f"- {_label(name)}, {precision}: latency ratio {ratio:.1f}x (target >= 30x and "
+                f">= 90 % of {ceiling:.1f}x: {_verdict(ratio >= need, need - ratio, 'x')}); "
+                f"CTP-1 {ctp_ms:.1f} ms (target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')})"
+            )
     return out
 
 
@@ -577,6 +588,11 @@ def _seeds(r: dict) -> str:
     """The start seeds of an evaluation's episodes: episode i starts from seed + i."""
     first = r.get("seed", 0)
     return f"{first}-{first + r['episodes'] - 1}"
+
+
+def _precisions(race: dict) -> list[tuple[str, dict]]:
+    """[(precision, measurements)] of one latency race: fp32, and bf16 autocast if measured."""
+    return [("fp32", race)] + ([("bf16 autocast", race["bf16"])] if "bf16" in race else [])
 
 
 def _timing_runs(name: str) -> list[dict]:
@@ -652,11 +668,13 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, race in races.items():
-        lat = race["latency_ms"]
-        for sampler, marker in markers.items():
-            xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
-            ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
-            ax.plot(xs, ys, marker=marker, label=f"{_env(name)} {_short(name)}: {sampler}")
+        for (precision, r), style in zip(_precisions(race), ("-", "--"), strict=False):
+            lat = r["latency_ms"]
+            for sampler, marker in markers.items():
+                xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
+                ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
+                label = f"{_env(name)} {_short(name)}, {precision}: {sampler}"
+                ax.plot(xs, ys, style, marker=marker, label=label)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("steps (CTM jumps or Heun steps K)")
@@ -693,6 +711,11 @@ def main() -> None:
     parser.add_argument("--rerun-latency", action="store_true", help="replace a measured race")
     parser.add_argument(
         "--latency-threads", type=int, default=0, help="torch threads for the race (0: as trained)"
+    )
+    parser.add_argument(
+        "--latency-bf16",
+        action="store_true",
+        help="also race under bf16 autocast (pays on CPUs with AMX; docs/choices.md)",
     )
     parser.add_argument("--report-only", action="store_true", help="rewrite the report and stop")
     parser.add_argument("--device", default="cpu")

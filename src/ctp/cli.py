@@ -114,6 +114,8 @@ class Evaluate:
     """Maze2D: also fix the plan's last state to the goal (Diffuser's convention)."""
     device: str = "auto"
     """auto, cpu or cuda[:i]."""
+    precision: Literal["auto", "fp32", "bf16"] = "auto"
+    """Planning arithmetic: auto is bf16 autocast on CUDA and fp32 on the CPU (bf16 pays there only with AMX)."""
     out: Path | None = None
     """Results JSON (default: RUN_DIR/eval-<sampler>-<steps>.json); a PNG is written beside it."""
     plot: bool = True
@@ -247,6 +249,7 @@ def _evaluate(cmd: Evaluate) -> None:
         seed=cmd.seed,
         goal_inpainting=cmd.goal_inpainting,
         device=cmd.device,
+        amp={"auto": None, "fp32": False, "bf16": True}[cmd.precision],
         out=cmd.out,
         plot=cmd.plot,
         progress=cmd.progress,

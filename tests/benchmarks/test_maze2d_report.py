@@ -115,7 +115,10 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert "7.0 min with 2 process(es)" in md
     assert "(target <= 10 min: met); 147 of 150 episode scores equal the above" in md
     # ratio 20x against max(30, 0.9 * 39) = 35.1x; 16 ms against 15 ms
-    assert "latency ratio 20.0x (target >= 30x and >= 90 % of 39.0x: missed by 15.1x)" in md
+    assert (
+        "joined trajectory, fp32: latency ratio 20.0x (target >= 30x and >= 90 % of 39.0x: missed by 15.1x)"
+        in md
+    )
     assert "CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms)" in md
     assert "CPU, commit abcdef0, 2026-12-12: `benchmarks/maze2d.py --evals`" in md
     assert "| 15.0 | abcdef0 | CPU | 2026-12-12 |" in md  # commit, machine and date of a row
@@ -138,12 +141,27 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert (bench.RESULTS / "maze2d-latency.png").stat().st_size > 0
 
 
-def test_a_met_latency_target_says_so(bench):
-    _put(bench, "maze2d-medium-v1-latency", _race(ctp_ms=10.0, d20_ms=380.0, c=0.1))
+def test_a_met_latency_target_says_so_and_a_bf16_race_gets_its_own_verdict(bench):
+    race = _race(ctp_ms=20.0, d20_ms=500.0, c=0.1)
+    race["bf16"] = {
+        k: v
+        for k, v in _race(ctp_ms=10.0, d20_ms=380.0, c=0.1).items()
+        if k in ("latency_ms", "c", "ratio_20_over_1", "ratio_ceiling")
+    }
+    _put(bench, "maze2d-medium-v1-latency", race)
     bench.write_report()
     md = (bench.RESULTS / "maze2d.md").read_text()
-    assert "latency ratio 38.0x (target >= 30x and >= 90 % of 35.5x: met); CTP-1 10.0 ms" in md
-    assert "(target <= 15 ms: met)" in md
+    label = "maze2d-medium-v1, joined trajectory"
+    assert (
+        f"{label}, fp32: latency ratio 25.0x (target >= 30x and >= 90 % of 35.5x: missed by 7.0x)"
+        in md
+    )
+    assert f"{label}, fp32: CTP-1 20.0 ms, diffusion-20 500.0 ms" in md
+    assert (
+        f"{label}, bf16 autocast: latency ratio 38.0x (target >= 30x and >= 90 % of 35.5x: met); "
+        "CTP-1 10.0 ms (target <= 15 ms: met)" in md
+    )
+    assert f"{label}, bf16 autocast: CTP-1 10.0 ms, diffusion-20 380.0 ms, ratio 38.0x" in md
 
 
 def test_runs_with_a_longer_teacher_get_their_own_rows(bench):

@@ -1,4 +1,5 @@
-"""The GPU switches (amp, compile, CUDA graphs) are harmless on CPU: same outputs as the plain path.
+"""The planner's switches (amp, compile, CUDA graphs) on the CPU: the same outputs as the plain path,
+or near them (bf16).
 
 torch.compile runs with the "aot_eager" backend here: it traces the denoiser (and, for training,
 the backward) like inductor does, without inductor's C++ build, which takes half a minute on CPU.
@@ -55,13 +56,28 @@ def _assert_same(a: list, b: list, atol: float = 0.0) -> None:
 
 
 @pytest.mark.parametrize("sampler", ["ctm", "diffusion"])
-def test_amp_and_cuda_graphs_change_nothing_on_cpu(models, sampler):
+def test_cpu_plans_in_fp32_unless_asked_and_cuda_graphs_change_nothing(models, sampler):
     plain = _decisions(Planner(models, sampler=sampler, steps=2, seed=5, amp=False))
-    switched = Planner(models, sampler=sampler, steps=2, seed=5, amp=True, cuda_graphs=True)
-    assert not switched.amp and not switched.cuda_graphs  # both apply to CUDA only
-    _assert_same(plain, _decisions(switched))
+    default = Planner(models, sampler=sampler, steps=2, seed=5, cuda_graphs=True)
+    assert not default.amp and not default.cuda_graphs  # bf16 by default and graphs: CUDA only
+    _assert_same(plain, _decisions(default))
     candidates = plain[0][0]
     assert candidates.shape == (3, 4, 8, 4) and candidates.std() > 0.05
+
+
+@pytest.mark.parametrize("sampler", ["ctm", "diffusion"])
+def test_bf16_on_cpu_when_asked_stays_near_fp32(models, sampler):
+    plain = _decisions(Planner(models, sampler=sampler, steps=2, seed=5, amp=False))
+    bf16 = Planner(models, sampler=sampler, steps=2, seed=5, amp=True)
+    assert bf16.amp
+    low = _decisions(bf16)
+    for (c32, v32, _, _, a32), (c16, v16, _, _, a16) in zip(plain, low, strict=True):
+        assert c16.dtype == torch.float32 and v16.dtype == torch.float32  # returned in fp32
+        # bf16 keeps 8 bits of mantissa: about 0.4 % of each value, compounded over the layers
+        torch.testing.assert_close(c16, c32, atol=0.05, rtol=0.05)
+        assert not torch.equal(c16, c32)  # it did run in bf16
+        torch.testing.assert_close(v16, v32, atol=0.05, rtol=0.05)
+        np.testing.assert_allclose(a16, a32, atol=0.1)
 
 
 @pytest.mark.parametrize("sampler", ["ctm", "diffusion"])

@@ -31,6 +31,7 @@ def evaluate_run(
     seed: int = 0,
     goal_inpainting: bool = False,
     device: str = "auto",
+    amp: bool | None = None,
     out: str | Path | None = None,
     plot: bool = True,
     progress: bool = True,
@@ -41,6 +42,7 @@ def evaluate_run(
     With K > 1 processes (see module docstring) every rank returns the merged results and the
     results path, which only rank 0 writes; the picture (episode 0's recording, run by rank 0)
     is drawn and returned by rank 0 alone. `num_envs` environments run at a time in each process.
+    `amp`: the planner's bf16 autocast (None: on CUDA only; ctp.planning.planner).
     """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -59,6 +61,7 @@ def evaluate_run(
             candidates=candidates,
             schedule=schedule,
             seed=seed,
+            amp=amp,
         )
         run = evaluate(
             planner,

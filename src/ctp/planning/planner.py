@@ -6,9 +6,10 @@ sigma_max noise with the first state fixed to the observation, denoise them with
 with the critic, keep the best per environment, and act with the inverse dynamics on
 (s, plan[1]).
 
-GPU switches beside the plain (reference) path: `amp` (bf16 autocast, CUDA only), `compile`
-(torch.compile of the denoiser, any device) and `cuda_graphs` (the CTM decision captured once
-for a fixed (E, N) and replayed, CUDA only; docs/scale-out.md). The noise x_T is always drawn on
+Switches beside the plain (reference) path: `amp` (bf16 autocast; on by default on CUDA, off by
+default on the CPU, where it pays only with bf16 matrix units such as AMX; docs/choices.md),
+`compile` (torch.compile of the denoiser, any device) and `cuda_graphs` (the CTM decision
+captured once for a fixed (E, N) and replayed, CUDA only; docs/scale-out.md). The noise x_T is always drawn on
 the CPU generator, so every switch starts from the same candidates' noise as the plain path.
 
 Noise: by default the (E * N, H, D) noise of a decision comes from the planner's one generator, so
@@ -109,11 +110,11 @@ class Planner:
         seed: int = 0,
         action_low: np.ndarray | None = None,
         action_high: np.ndarray | None = None,
-        amp: bool = True,
+        amp: bool | None = None,
         compile: bool = False,
         cuda_graphs: bool = False,
     ):
-        """amp: bf16 autocast of the decision on CUDA (ignored on CPU). compile: torch.compile
+        """amp: bf16 autocast of the decision (None: on CUDA only). compile: torch.compile
         the denoiser (student or teacher) on any device. cuda_graphs: on CUDA with the CTM
         sampler, capture the decision for the first (E, N, goals or not) seen and replay it;
         other shapes run eagerly. Ignored on CPU and for the diffusion sampler (the baseline
@@ -153,7 +154,7 @@ class Planner:
         self.generator = torch.Generator().manual_seed(seed)
         self.action_low, self.action_high = action_low, action_high
         on_cuda = self.device.type == "cuda"
-        self.amp = amp and on_cuda
+        self.amp = on_cuda if amp is None else amp
         self.cuda_graphs = cuda_graphs and on_cuda and sampler == "ctm"
         self.compiled = compile
         denoiser: nn.Module = models.student if sampler == "ctm" else models.teacher
@@ -185,7 +186,7 @@ class Planner:
     def _autocast(self):
         if self.amp:
             # No weight-cast cache: a captured graph must not depend on state kept between calls.
-            return torch.autocast("cuda", dtype=torch.bfloat16, cache_enabled=False)
+            return torch.autocast(self.device.type, dtype=torch.bfloat16, cache_enabled=False)
         return contextlib.nullcontext()
 
     def _decide(self, s: Tensor, last: Tensor | None, x_T: Tensor) -> Decision:

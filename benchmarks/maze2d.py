@@ -425,9 +425,17 @@ def write_report() -> None:
                 f"{race['git_commit'][:7]}, {race['date']}: `{race['command']}`"
             )
     lines += ["", "## Targets", "", "At the `cpu` preset as it trains today:", ""]
-    lines += _targets({n: all_results[n] for n in headline.values() if n in all_results}, {})
+    timed = {
+        "maze2d-umaze-v1",
+        headline.get("maze2d-umaze-v1"),
+    }  # the benchmark's own, then and now
+    lines += _targets(
+        {n: all_results[n] for n in headline.values() if n in all_results},
+        {n: races[n] for n in headline.values() if n in races},
+        timed,
+    )
     lines += ["", "Every set:", ""]
-    lines += _targets(all_results, races)
+    lines += _targets(all_results, races, timed)
     lines += ["", "![score](maze2d-score.png)", "", "![latency](maze2d-latency.png)", ""]
     _write(RESULTS / "maze2d.md", "\n".join(lines))
     _plots(all_results, races, set(headline.values()))
@@ -522,7 +530,9 @@ def _verdict(ok: bool, miss: float, unit: str = "") -> str:
     return "met" if ok else f"missed by {miss:.1f}{unit}"
 
 
-def _targets(all_results: dict, races: dict) -> list[str]:
+def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
+    """The issue's targets, met or missed, per set; the 10-minute U-Maze evaluation for the sets
+    in `timed`."""
     out = []
     for name, results in all_results.items():
         by = {(r["sampler"], r["steps"]): r for r in results}
@@ -554,7 +564,7 @@ def _targets(all_results: dict, races: dict) -> list[str]:
             out.append(
                 f"- {_label(name)}: CTP-1 vs our diffusion-20: not measured (diffusion-20 not run)"
             )
-        if name == "maze2d-umaze-v1":  # the target times the benchmark's own checkpoints
+        if name in timed:
             out += _eval_time_targets(name, ctp)
     for name, race in races.items():
         for precision, r in _precisions(race):

@@ -233,6 +233,13 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
         "CTP-1 on seeds 1000-1149 110.0 (n=150) vs paper Diffuser 113.9: missed by 3.9" in headline
     )
     assert "CTP-1 99.0" not in headline and "CTP-1 99.0 (n=150)" in every
+    # the 10-minute target times the benchmark's own U-Maze set: the headline one now
+    assert f"{chosen[len('maze2d-umaze-v1') :]}" not in headline.split("150-episode")[0][-5:]
+    assert (
+        "teacher 10,000 steps, inverse dynamics 20,000 steps, trained with noise 0.02 on "
+        in headline
+    )
+    assert "s_(k+M): 150-episode CTP-1 evaluation 15.0 min with 1 process(es)" in headline
     # every evaluation carries its seeds; the re-run sits beside the set's other rows
     assert "| ctm | 1 | 1 | 150 | 1000-1149 | 110.0 ± 2.0 |" in md
     assert "| ctm | 2 | 2 | 150 | 0-149 | 145.0 ± 2.0 |" in md

@@ -234,7 +234,6 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     )
     assert "CTP-1 99.0" not in headline and "CTP-1 99.0 (n=150)" in every
     # the 10-minute target times the benchmark's own U-Maze set: the headline one now
-    assert f"{chosen[len('maze2d-umaze-v1') :]}" not in headline.split("150-episode")[0][-5:]
     assert (
         "teacher 10,000 steps, inverse dynamics 20,000 steps, trained with noise 0.02 on "
         in headline

@@ -19,8 +19,9 @@ trains on DV's goal-arrival paths, and `goal_arrivals_id_episodes` also trains t
 dynamics on the uncut episodes. Each maze's checkpoints are the committed set trained with
 today's settings where there is one (found by its config.json), else its folder for `--paths`.
 An evaluation re-run from other start seeds (`--seed N`, written to
-`<run>-<evaluation>-seed<N>.json`) is reported beside the first: the same checkpoints on episodes
-that no setting was picked on.
+`<run>-<evaluation>-seed<N>.json`: the same checkpoints on episodes that no setting was picked
+on) or in bf16 (`ctp evaluate --precision bf16`, `<run>-<evaluation>-bf16.json`) is reported
+beside the first.
 
     python benchmarks/maze2d.py --mazes umaze --preset cpu
     python benchmarks/maze2d.py --mazes medium --paths goal_arrivals --evals ctm-1
@@ -317,7 +318,7 @@ def write_report() -> None:
         json.dumps(
             {
                 "evaluations": all_results,
-                "reseeded": {n: rows for n in all_results if (rows := _reseeded(n))},
+                "reruns": {n: rows for n in all_results if (rows := _reruns(n))},
                 "latency": races,
             },
             indent=2,
@@ -380,17 +381,18 @@ def write_report() -> None:
     lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]
     lines += [
-        "| maze | sampler | steps | NFE | episodes | seeds | normalized score | DV accounting | success | first arrival | stays | decision ms (E envs x processes) | wall min | commit | machine | date |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| maze | sampler | steps | NFE | precision | episodes | seeds | normalized score | DV accounting | success | first arrival | stays | decision ms (E envs x processes) | wall min | commit | machine | date |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     commands = []
     for name, results in all_results.items():
-        for r in [*results, *_timing_runs(name), *_reseeded(name)]:
+        for r in [*results, *_timing_runs(name), *_reruns(name)]:
             latched = (
                 _fmt(r["normalized_score_latched"]) if "normalized_score_latched" in r else "-"
             )
             lines.append(
                 f"| {_label(name)} | {r['sampler']} | {r['steps']} | {r['nfe_per_decision']} | "
+                f"{r.get('precision', 'fp32')} | "
                 f"{r['episodes']} | {_seeds(r)} | {_fmt(r['normalized_score'])} | {latched} | "
                 f"{r['success_rate']:.2f} | {_arrival(r)} | "
                 f"{r['latency_ms']['median']:.1f} ({r['num_envs']} x {r.get('processes', 1)}) | "
@@ -398,7 +400,8 @@ def write_report() -> None:
                 f"{r['date'][:10]} |"
             )
             commands.append(
-                f"- {_label(name)}, {r['sampler']} {r['steps']}, seeds {_seeds(r)}: `{r['command']}`"
+                f"- {_label(name)}, {r['sampler']} {r['steps']}, {r.get('precision', 'fp32')}, "
+                f"seeds {_seeds(r)}: `{r['command']}`"
             )
     lines += [
         "",
@@ -457,7 +460,7 @@ def _headline(all_results: dict, headline: dict) -> list[str]:
             by = {(r["sampler"], r["steps"]): r for r in all_results.get(name, [])}
             reseeded = "; ".join(
                 f"{_fmt(r['normalized_score'])} (n={r['episodes']}, seeds {_seeds(r)})"
-                for r in _reseeded(name, "ctm-1")
+                for r in _reruns(name, "ctm-1", "fp32")
             )
             cells = [
                 f"`{name}`",
@@ -545,7 +548,7 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
             f"- {_label(name)}: CTP-1 {ours:.1f} (n={ctp['episodes']}) vs paper Diffuser {diffuser}: "
             f"{_verdict(ours >= diffuser, diffuser - ours)}"
         )
-        for r in _reseeded(name, "ctm-1"):
+        for r in _reruns(name, "ctm-1", "fp32"):
             again = r["normalized_score"]["mean"]
             out.append(
                 f"- {_label(name)}: CTP-1 on seeds {_seeds(r)} {again:.1f} (n={r['episodes']}) vs "
@@ -579,19 +582,21 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
     return out
 
 
-def _reseeded(name: str, evaluation: str = "*") -> list[dict]:
-    """Evaluations of `name` re-run from other start seeds (`--seed N`, or `ctp evaluate --seed
-    N` written to results/maze2d/<run>-<evaluation>-seed<N>.json), in PLAN and seed order: the
-    same checkpoints on episodes that no setting was picked on."""
-    pattern = re.compile(re.escape(name) + r"-(ctm-\d+|diffusion-\d+)-seed(\d+)\.json")
-    found = [
-        (m, p)
-        for p in OUT.glob(f"{name}-{evaluation}-seed*.json")
-        if (m := pattern.fullmatch(p.name))
-    ]
-    found = [(m, p) for m, p in found if m[1] in PLAN]
-    found.sort(key=lambda mp: (PLAN.index(mp[0][1]), int(mp[0][2])))
-    return [json.loads(p.read_text()) for _, p in found]
+def _reruns(name: str, evaluation: str = "*", precision: str | None = None) -> list[dict]:
+    """Evaluations of `name` re-run with other settings than the first: from other start seeds
+    (`--seed N`, or `ctp evaluate --seed N`: results/maze2d/<run>-<evaluation>-seed<N>.json, the
+    same checkpoints on episodes that no setting was picked on) and/or in bf16
+    (`ctp evaluate --precision bf16`: <run>-<evaluation>-bf16[-seed<N>].json). In PLAN, precision
+    and seed order; only those of `precision` ("fp32" or "bf16") when given."""
+    pattern = re.compile(re.escape(name) + r"-(ctm-\d+|diffusion-\d+)(-bf16)?(?:-seed(\d+))?\.json")
+    found = []
+    for path in OUT.glob(f"{name}-{evaluation}-*.json"):
+        m = pattern.fullmatch(path.name)
+        if m is None or m[1] not in PLAN or not (m[2] or m[3]):
+            continue
+        if precision is None or precision == ("bf16" if m[2] else "fp32"):
+            found.append(((PLAN.index(m[1]), bool(m[2]), int(m[3] or 0)), path))
+    return [json.loads(path.read_text()) for _, path in sorted(found)]
 
 
 def _seeds(r: dict) -> str:

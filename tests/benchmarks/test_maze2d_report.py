@@ -123,7 +123,7 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert "CPU, commit abcdef0, 2026-12-12: `benchmarks/maze2d.py --evals`" in md
     assert "| 15.0 | abcdef0 | CPU | 2026-12-12 |" in md  # commit, machine and date of a row
     assert (
-        "- maze2d-umaze-v1, joined trajectory, diffusion 20, seeds 0-29: `ctp evaluate run --sampler diffusion --steps 20`"
+        "- maze2d-umaze-v1, joined trajectory, diffusion 20, fp32, seeds 0-29: `ctp evaluate run --sampler diffusion --steps 20`"
         in md
     )
     assert (bench.RESULTS / "maze2d-score.png").stat().st_size > 0
@@ -218,6 +218,8 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     fresh["command"] = "ctp evaluate run --sampler ctm --steps 1 --seed 1000"
     _put(bench, f"{chosen}-ctm-1-seed1000", fresh)
     _put(bench, f"{chosen}-ctm-1-seed200", _evaluation("ctm", 1, 150.0, 30, 900.0) | {"seed": 200})
+    bf16 = _evaluation("ctm", 1, 139.0, 150, 600.0) | {"precision": "bf16"}
+    _put(bench, f"{chosen}-ctm-1-bf16", bf16)  # a rerun, not an other-seeds cell
 
     assert bench.preset_sets() == {"maze2d-umaze-v1": chosen}
     bench.write_report()
@@ -240,11 +242,18 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     )
     assert "s_(k+M): 150-episode CTP-1 evaluation 15.0 min with 1 process(es)" in headline
     # every evaluation carries its seeds; the re-run sits beside the set's other rows
-    assert "| ctm | 1 | 1 | 150 | 1000-1149 | 110.0 ± 2.0 |" in md
-    assert "| ctm | 2 | 2 | 150 | 0-149 | 145.0 ± 2.0 |" in md
-    assert "ctm 1, seeds 1000-1149: `ctp evaluate run --sampler ctm --steps 1 --seed 1000`" in md
+    assert "| ctm | 1 | 1 | fp32 | 150 | 1000-1149 | 110.0 ± 2.0 |" in md
+    assert "| ctm | 2 | 2 | fp32 | 150 | 0-149 | 145.0 ± 2.0 |" in md
+    assert "| ctm | 1 | 1 | bf16 | 150 | 0-149 | 139.0 ± 2.0 |" in md
+    assert (
+        "ctm 1, fp32, seeds 1000-1149: `ctp evaluate run --sampler ctm --steps 1 --seed 1000`" in md
+    )
     report = json.loads((bench.RESULTS / "maze2d.json").read_text())
-    assert [r["seed"] for r in report["reseeded"][chosen]] == [200, 1000]
+    assert [(r.get("precision"), r.get("seed")) for r in report["reruns"][chosen]] == [
+        (None, 200),
+        (None, 1000),
+        ("bf16", None),
+    ]
     assert [r["steps"] for r in report["evaluations"][chosen]] == [1, 2]  # re-runs kept apart
 
 

@@ -213,7 +213,8 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
             ctp = Planner(
                 models, sampler="ctm", steps=1, candidates=50, device=args.device, amp=amp
             )
-            with ctp._autocast():
+            kind = torch.device(args.device).type
+            with torch.autocast(kind, dtype=torch.bfloat16, enabled=amp):
                 c = component_costs(ctp, 1)["c"]
             return {
                 "latency_ms": rows,
@@ -428,10 +429,8 @@ def write_report() -> None:
                 f"{race['git_commit'][:7]}, {race['date']}: `{race['command']}`"
             )
     lines += ["", "## Targets", "", "At the `cpu` preset as it trains today:", ""]
-    timed = {
-        "maze2d-umaze-v1",
-        headline.get("maze2d-umaze-v1"),
-    }  # the benchmark's own, then and now
+    # The 10-minute target times the benchmark's own U-Maze set: the joined one before, now this.
+    timed = {"maze2d-umaze-v1", headline.get("maze2d-umaze-v1")}
     lines += _targets(
         {n: all_results[n] for n in headline.values() if n in all_results},
         {n: races[n] for n in headline.values() if n in races},
@@ -642,10 +641,9 @@ def _short(name: str) -> str:
 
 def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     """maze2d-score.png: per maze, normalized score against denoising steps for the headline
-    set and each set evaluated at more than one setting (other single points are in the
-    tables only);
-    maze2d-latency.png: decision latency against steps for every latency race. Log x-axis,
-    both samplers on each."""
+    set and each set evaluated at more than one setting (other single points are in the tables
+    only); maze2d-latency.png: decision latency against steps for every latency race. Log
+    x-axis, both samplers on each."""
     import matplotlib
 
     matplotlib.use("Agg")

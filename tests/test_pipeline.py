@@ -5,6 +5,7 @@ import json
 import numpy as np
 import torch
 
+from ctp.cli import main
 from ctp.config import preset
 from ctp.eval.workflow import evaluate_run
 from ctp.planning.planner import Planner
@@ -50,6 +51,12 @@ def test_tiny_pipeline_trains_and_evaluates_both_samplers(tmp_path, umaze_datase
         assert np.isfinite(results["normalized_score"]["mean"])
         assert np.isfinite(results["return"]["mean"])
         assert results["latency_ms"]["median"] > 0
+        assert results["precision"] == "fp32"  # the CPU plans in fp32 unless asked
+    out = tmp_path / "bf16.json"
+    args = ["evaluate", str(run), "--episodes", "1", "--envs", "1", "--precision", "bf16"]
+    main([*args, "--device", "cpu", "--out", str(out), "--no-plot", "--no-progress"])
+    bf16 = json.loads(out.read_text())
+    assert bf16["precision"] == "bf16" and np.isfinite(bf16["normalized_score"]["mean"])
 
 
 def test_candidates_start_at_the_observation_and_selection_is_the_critic_argmax(

@@ -188,9 +188,9 @@ def run_maze(env_id: str, args) -> None:
 
 def latency_race(env_id: str, run_dir: Path, args) -> dict:
     """One decision, 1 environment x 50 candidates: CTP (1, 2 steps) vs diffusion (every K),
-    with --latency-threads torch threads (the provenance's device names how many); with
+    timed in interleaved rounds (`race_latencies`), with --latency-threads torch threads (the provenance's device names how many); with
     --latency-bf16 the same again under bf16 autocast, in the same run (key "bf16")."""
-    from ctp.eval.latency import component_costs, measure_latency
+    from ctp.eval.latency import component_costs, race_latencies
     from ctp.models import load_run
     from ctp.planning.planner import Planner
     from ctp.provenance import provenance
@@ -203,13 +203,13 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
         obs = _make(env_id).reset(seed=0)[0][None].astype(np.float32)
 
         def race(amp: bool) -> dict:
-            rows = {}
+            planners = {}
             for name in PLAN:
                 sampler, steps = _split(name)
-                planner = Planner(
+                planners[name] = Planner(
                     models, sampler=sampler, steps=steps, candidates=50, device=args.device, amp=amp
                 )
-                rows[name] = measure_latency(planner, obs, warmup=3, repeats=10)
+            rows = race_latencies(planners, obs, warmup=2, repeats=10)  # interleaved: same drift
             ctp = Planner(
                 models, sampler="ctm", steps=1, candidates=50, device=args.device, amp=amp
             )
@@ -617,16 +617,18 @@ def _timing_runs(name: str) -> list[dict]:
 def _eval_time_targets(name: str, ctp: dict) -> list[str]:
     """The 150-episode U-Maze wall-clock target, for the benchmark's own CTP-1 evaluation and
     for every timing run beside it (`ctp evaluate` under torchrun, written to
-    results/maze2d/<env>-ctm-1-procs<K>.json), each compared episode by episode with the first."""
+    results/maze2d/<env>-ctm-1-procs<K>.json, and the bf16 re-runs of the same episodes), each
+    compared episode by episode with the first."""
     out = []
-    runs = [ctp, *_timing_runs(name)]
-    for r in runs:
+    bf16 = [r for r in _reruns(name, "ctm-1", "bf16") if r.get("seed", 0) == ctp.get("seed", 0)]
+    for r in [ctp, *_timing_runs(name), *bf16]:
         if r["episodes"] < 150:
             continue
         minutes = r["wall_seconds"] / 60
         same = sum(a == b for a, b in zip(r["episode_scores"], ctp["episode_scores"], strict=False))
         out.append(
-            f"- {_label(name)}: 150-episode CTP-1 evaluation {minutes:.1f} min with "
+            f"- {_label(name)}: 150-episode CTP-1 evaluation ({r.get('precision', 'fp32')}) "
+            f"{minutes:.1f} min with "
             f"{r.get('processes', 1)} process(es) on {r['device']}, {r['num_envs']} envs at a time "
             f"per process (target <= 10 min: {_verdict(minutes <= 10, minutes - 10, ' min')})"
             + ("" if r is ctp else f"; {same} of {r['episodes']} episode scores equal the above")

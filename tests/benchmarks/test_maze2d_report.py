@@ -110,7 +110,7 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert "- maze2d-large-v1, goal-arrival paths: CTP-1 125.0 (n=150) vs paper Diffuser" in md
     assert "CTP-1 100.0 vs our diffusion-20 110.0 (n=30); on the same 30 episodes CTP-1" in md
     assert "episodes CTP-1 scores 100.0: missed by 10.0" in md
-    assert "evaluation 15.0 min with 1 process(es) on CPU, 16 envs" in md
+    assert "evaluation (fp32) 15.0 min with 1 process(es) on CPU, 16 envs" in md
     assert "(target <= 10 min: missed by 5.0 min)" in md
     assert "7.0 min with 2 process(es)" in md
     assert "(target <= 10 min: met); 147 of 150 episode scores equal the above" in md
@@ -218,7 +218,7 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     fresh["command"] = "ctp evaluate run --sampler ctm --steps 1 --seed 1000"
     _put(bench, f"{chosen}-ctm-1-seed1000", fresh)
     _put(bench, f"{chosen}-ctm-1-seed200", _evaluation("ctm", 1, 150.0, 30, 900.0) | {"seed": 200})
-    bf16 = _evaluation("ctm", 1, 139.0, 150, 600.0) | {"precision": "bf16"}
+    bf16 = _evaluation("ctm", 1, 140.0, 150, 600.0) | {"precision": "bf16"}
     _put(bench, f"{chosen}-ctm-1-bf16", bf16)  # a rerun, not an other-seeds cell
 
     assert bench.preset_sets() == {"maze2d-umaze-v1": chosen}
@@ -240,11 +240,17 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
         "teacher 10,000 steps, inverse dynamics 20,000 steps, trained with noise 0.02 on "
         in headline
     )
-    assert "s_(k+M): 150-episode CTP-1 evaluation 15.0 min with 1 process(es)" in headline
+    assert "s_(k+M): 150-episode CTP-1 evaluation (fp32) 15.0 min with 1 process(es)" in headline
+    # the bf16 re-run of the same episodes is timed too, and compared episode by episode
+    assert (
+        "evaluation (bf16) 10.0 min with 1 process(es) on CPU, 16 envs at a time per process"
+        in headline
+    )
+    assert "(target <= 10 min: met); 150 of 150 episode scores equal the above" in headline
     # every evaluation carries its seeds; the re-run sits beside the set's other rows
     assert "| ctm | 1 | 1 | fp32 | 150 | 1000-1149 | 110.0 ± 2.0 |" in md
     assert "| ctm | 2 | 2 | fp32 | 150 | 0-149 | 145.0 ± 2.0 |" in md
-    assert "| ctm | 1 | 1 | bf16 | 150 | 0-149 | 139.0 ± 2.0 |" in md
+    assert "| ctm | 1 | 1 | bf16 | 150 | 0-149 | 140.0 ± 2.0 |" in md
     assert (
         "ctm 1, fp32, seeds 1000-1149: `ctp evaluate run --sampler ctm --steps 1 --seed 1000`" in md
     )

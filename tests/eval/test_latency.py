@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ctp.errors import CTPError
-from ctp.eval.latency import component_costs, measure_latency
+from ctp.eval.latency import component_costs, measure_latency, race_latencies
 from ctp.eval.rollout import goal_states
 
 OBS = np.array([[1.0, 1.0, 0.0, 0.0], [3.0, 1.0, 0.1, -0.1], [3.0, 3.0, 0.0, 0.0]])
@@ -49,6 +49,34 @@ def test_measure_latency_plans_with_the_goals_it_is_given(fake_planner, pd_contr
     assert len(seen) == 3 and all(g is goals for g in seen)
     assert measure_latency(planner, OBS, warmup=1, repeats=2)["goals"] is False
     assert seen[-1] is None
+
+
+def test_race_latencies_interleaves_the_planners_and_keeps_their_ratio(fake_planner, pd_controller):
+    calls = []
+
+    def slow(name: str, delay: float):
+        planner = fake_planner(pd_controller, steps=int(delay * 1000))
+        real_plan = planner.plan
+
+        def plan(obs, goals=None):
+            calls.append(name)
+            time.sleep(delay)
+            return real_plan(obs, goals)
+
+        planner.plan = plan
+        return planner
+
+    planners = {"fast": slow("fast", 0.002), "slow": slow("slow", 0.008)}
+    out = race_latencies(planners, OBS, warmup=1, repeats=4)
+    assert calls == ["fast", "slow"] * 5  # one warm-up round, then 4 timed rounds, alternating
+    assert list(out) == ["fast", "slow"]
+    assert out["fast"]["repeats"] == 4 and out["slow"]["steps"] == 8 and out["fast"]["interleaved"]
+    assert 2.0 <= out["fast"]["median_ms"] < out["slow"]["median_ms"]
+    assert out["slow"]["median_ms"] >= 8.0
+    with pytest.raises(CTPError, match="repeats"):
+        race_latencies(planners, OBS, repeats=0)
+    with pytest.raises(CTPError, match="shape"):
+        race_latencies(planners, OBS[0])
 
 
 def test_measure_latency_on_a_real_planner(tiny_planner):

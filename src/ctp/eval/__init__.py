@@ -1,6 +1,6 @@
 """Evaluation: seeded closed-loop rollouts, score summaries, result tables, plots and latency."""
 
-from ctp.eval.latency import component_costs, measure_latency
+from ctp.eval.latency import component_costs, measure_latency, race_latencies
 from ctp.eval.metrics import mean_stderr, results_dict, stderr, task_score
 from ctp.eval.plots import plot_maze2d
 from ctp.eval.report import format_results_table
@@ -16,6 +16,7 @@ __all__ = [
     "mean_stderr",
     "measure_latency",
     "plot_maze2d",
+    "race_latencies",
     "results_dict",
     "stderr",
     "task_score",

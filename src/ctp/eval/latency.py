@@ -1,4 +1,5 @@
-"""Wall-clock cost of planning: whole decisions, and the parts of one decision.
+"""Wall-clock cost of planning: whole decisions (one planner, or several interleaved), and the
+parts of one decision.
 
 A decision with NFE denoiser evaluations costs about NFE * t_D + t_S, where t_D is one denoiser
 evaluation on the E * N candidate batch and t_S the selection (critic on E * N plans, argmax,
@@ -73,6 +74,51 @@ def measure_latency(
         "p90_ms": summary["p90"],
         "mean_ms": summary["mean"],
     }
+
+
+def race_latencies(
+    planners: dict[str, Any],
+    observations: np.ndarray,
+    *,
+    goals: np.ndarray | None = None,
+    warmup: int = 3,
+    repeats: int = 20,
+) -> dict[str, dict[str, Any]]:
+    """`measure_latency` for several planners, interleaved: each of `repeats` rounds times one
+    decision of every planner in turn, so a drift of the machine's speed (a shared host, clock
+    changes) reaches every planner alike and their ratios stay fair. Returns {name: the same
+    summary as measure_latency}."""
+    if warmup < 0 or repeats < 1:
+        raise CTPError(f"need warmup >= 0 and repeats >= 1, got warmup={warmup}, repeats={repeats}")
+    obs = np.asarray(observations, dtype=np.float32)
+    if obs.ndim != 2:
+        raise CTPError(f"observations must have shape (E, obs_dim), got {obs.shape}")
+    seconds: dict[str, list[float]] = {name: [] for name in planners}
+    for _ in range(warmup):
+        for planner in planners.values():
+            planner.plan(obs, goals)
+    for _ in range(repeats):
+        for name, planner in planners.items():
+            seconds[name] += _time(
+                lambda planner=planner: planner.plan(obs, goals), torch.device(planner.device), 0, 1
+            )
+    out = {}
+    for name, planner in planners.items():
+        summary = latency_summary_ms(seconds[name])
+        out[name] = {
+            "sampler": planner.sampler,
+            "steps": int(planner.steps),
+            "nfe_per_decision": int(planner.nfe_per_decision),
+            "candidates": int(planner.candidates),
+            "envs": int(obs.shape[0]),
+            "goals": goals is not None,
+            "repeats": repeats,
+            "interleaved": True,
+            "median_ms": summary["median"],
+            "p90_ms": summary["p90"],
+            "mean_ms": summary["mean"],
+        }
+    return out
 
 
 @torch.no_grad()

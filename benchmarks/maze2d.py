@@ -646,7 +646,8 @@ def _short(name: str) -> str:
 def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     """maze2d-score.png: per maze, normalized score against denoising steps for the headline
     set and each set evaluated at more than one setting (other single points are in the tables
-    only); maze2d-latency.png: decision latency against steps for every latency race. Log
+    only); maze2d-latency.png: decision latency against steps for the headline sets' latency
+    races (every race if none has one). Log
     x-axis, both samplers on each."""
     import matplotlib
 
@@ -684,7 +685,8 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for name, race in races.items():
+    shown = {n: r for n, r in races.items() if n in headline} or races  # the rest: in the tables
+    for name, race in shown.items():
         for (precision, r), style in zip(_precisions(race), ("-", "--"), strict=False):
             lat = r["latency_ms"]
             for sampler, marker in markers.items():

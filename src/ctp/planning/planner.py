@@ -9,8 +9,9 @@ with the critic, keep the best per environment, and act with the inverse dynamic
 Switches beside the plain (reference) path: `amp` (bf16 autocast; on by default on CUDA, off by
 default on the CPU, where it pays only with bf16 matrix units such as AMX; docs/choices.md),
 `compile` (torch.compile of the denoiser, any device) and `cuda_graphs` (the CTM decision
-captured once for a fixed (E, N) and replayed, CUDA only; docs/scale-out.md). The noise x_T is always drawn on
-the CPU generator, so every switch starts from the same candidates' noise as the plain path.
+captured once for a fixed (E, N) and replayed, CUDA only; docs/scale-out.md). The noise x_T is
+always drawn on the CPU generator, so every switch starts from the same candidates' noise as
+the plain path.
 
 Noise: by default the (E * N, H, D) noise of a decision comes from the planner's one generator, so
 a row's candidates depend on the rows planned beside it. With `plan(..., seeds=[...])` row e's

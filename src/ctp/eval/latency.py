@@ -56,24 +56,10 @@ def measure_latency(
     Returns median_ms, p90_ms and mean_ms over `repeats` decisions after `warmup` ones, with
     the planner's sampler, steps, nfe_per_decision, candidates and the batch size E.
     """
-    obs = np.asarray(observations, dtype=np.float32)
-    if obs.ndim != 2:
-        raise CTPError(f"observations must have shape (E, obs_dim), got {obs.shape}")
-    device = torch.device(planner.device)
-    seconds = _time(lambda: planner.plan(obs, goals), device, warmup, repeats)
-    summary = latency_summary_ms(seconds)
-    return {
-        "sampler": planner.sampler,
-        "steps": int(planner.steps),
-        "nfe_per_decision": int(planner.nfe_per_decision),
-        "candidates": int(planner.candidates),
-        "envs": int(obs.shape[0]),
-        "goals": goals is not None,
-        "repeats": repeats,
-        "median_ms": summary["median"],
-        "p90_ms": summary["p90"],
-        "mean_ms": summary["mean"],
-    }
+    one = race_latencies(
+        {"planner": planner}, observations, goals=goals, warmup=warmup, repeats=repeats
+    )
+    return one["planner"]
 
 
 def race_latencies(
@@ -113,7 +99,7 @@ def race_latencies(
             "envs": int(obs.shape[0]),
             "goals": goals is not None,
             "repeats": repeats,
-            "interleaved": True,
+            "interleaved": len(planners) > 1,
             "median_ms": summary["median"],
             "p90_ms": summary["p90"],
             "mean_ms": summary["mean"],

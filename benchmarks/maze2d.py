@@ -54,8 +54,10 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
 # A run with a longer teacher, and maybe another inverse dynamics (maze2d_scale.py):
-# -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>]
-ID_SUFFIX = r"(?:-id(\d+))?(?:-rel(\d+))?(?:-tgt(\d+))?(?:-idnoise(\d+(?:\.\d+)?))?"
+# -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>][-idseed<Z>]
+ID_SUFFIX = (
+    r"(?:-id(\d+))?(?:-rel(\d+))?(?:-tgt(\d+))?(?:-idnoise(\d+(?:\.\d+)?))?(?:-idseed(\d+))?"
+)
 TEACHER_SUFFIX = re.compile(r"-teacher(\d+)" + ID_SUFFIX + "$")
 # Training data of a set of checkpoints -> (run-name suffix, label, DataConfig fields); `paths`
 # goes through `with_paths`, which also sets what that choice implies. The first is the
@@ -121,6 +123,8 @@ def _label(name: str) -> str:
         label += f", reading s_(k+M)'s first {longer[4]} dims"
     if longer[5]:
         label += f", trained with noise {longer[5]} on s_(k+M)"
+    if longer[6]:
+        label += f", inverse-dynamics training seed {longer[6]}"
     return label
 
 

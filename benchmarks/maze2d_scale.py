@@ -27,9 +27,11 @@ def scaled_name(
     relative: int = 0,
     noise: float = 0.0,
     target_dims: int = 0,
+    id_seed: int | None = None,
 ) -> str:
     """The run folder of `paths` with a teacher of `teacher_steps` steps (and an inverse
-    dynamics of `id_steps` steps, on `relative` position dims, trained with `noise`, when given)."""
+    dynamics of `id_steps` steps, on `relative` position dims, trained with `noise` and seed
+    `id_seed`, when given)."""
     name = f"{run_name(env_id, paths)}-teacher{teacher_steps}"
     if id_steps is not None:
         name += f"-id{id_steps}"
@@ -39,6 +41,8 @@ def scaled_name(
         name += f"-tgt{target_dims}"
     if noise:
         name += f"-idnoise{noise:g}"
+    if id_seed is not None:
+        name += f"-idseed{id_seed}"
     return name
 
 
@@ -106,6 +110,13 @@ def main() -> None:
         "targets, unless given, so that the commands recorded in the committed runs re-make "
         "them; the Maze2D presets' own default is the task table's, 0.02 or 0.05 per maze)",
     )
+    parser.add_argument(
+        "--inverse-dynamics-seed",
+        type=int,
+        default=None,
+        help="train.inverse_dynamics_seed (with --inverse-dynamics-steps): retrain the inverse "
+        "dynamics with another seed, the other stages still copied from the seed-0 set",
+    )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--paths", choices=list(RUNS), default=DEFAULT_PATHS)
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
@@ -122,13 +133,16 @@ def main() -> None:
     cfg = replace(cfg, train=replace(cfg.train, teacher=teacher))
     id_steps = args.inverse_dynamics_steps
     relative, noise = args.inverse_dynamics_relative, args.inverse_dynamics_noise
-    target_dims = args.inverse_dynamics_target_dims
-    if id_steps is None and (relative or noise or target_dims):
+    target_dims, id_seed = args.inverse_dynamics_target_dims, args.inverse_dynamics_seed
+    if id_steps is None and (relative or noise or target_dims or id_seed is not None):
         parser.error("the other --inverse-dynamics-* options need --inverse-dynamics-steps")
     if id_steps is not None:
         inverse_dynamics = replace(cfg.train.inverse_dynamics, steps=id_steps)
         train_cfg = replace(
-            cfg.train, inverse_dynamics=inverse_dynamics, inverse_dynamics_noise=noise
+            cfg.train,
+            inverse_dynamics=inverse_dynamics,
+            inverse_dynamics_noise=noise,
+            inverse_dynamics_seed=id_seed,
         )
         heads = replace(
             cfg.heads, inverse_dynamics_relative=relative, inverse_dynamics_target_dims=target_dims
@@ -138,7 +152,7 @@ def main() -> None:
     if not dataset.is_file():
         generate_maze2d(env_id, dataset, seed=0, progress=True)
     name = scaled_name(
-        env_id, args.paths, args.teacher_steps, id_steps, relative, noise, target_dims
+        env_id, args.paths, args.teacher_steps, id_steps, relative, noise, target_dims, id_seed
     )
     run_dir = CHECKPOINTS / name
     if id_steps is not None:

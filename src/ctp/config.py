@@ -114,6 +114,14 @@ class TrainConfig:
     """bf16 autocast on CUDA (ignored on CPU)."""
     inverse_dynamics_noise: float = 0.0
     """Std of Gaussian noise on the normalised s_{k+M} while training the inverse dynamics."""
+    inverse_dynamics_seed: int | None = None
+    """Seed of the inverse-dynamics stage alone (None: `seed`), to retrain it with another draw."""
+
+    def seed_of(self, stage: str) -> int:
+        """The seed a stage trains with: `inverse_dynamics_seed` for that stage when set."""
+        if stage == "inverse_dynamics" and self.inverse_dynamics_seed is not None:
+            return self.inverse_dynamics_seed
+        return self.seed
 
 
 @dataclass(frozen=True)

@@ -67,7 +67,7 @@ class _Stage:
         self.cfg, self.sampler, self.device = cfg, sampler, device
         self.rank = distributed.rank()
         self.generator = torch.Generator().manual_seed(
-            cfg.train.seed + 1 + RANK_SEED_STRIDE * self.rank
+            cfg.train.seed_of(self.name) + 1 + RANK_SEED_STRIDE * self.rank
         )
         self.stage_cfg = getattr(cfg.train, self.name)
         self.batch_size = distributed.per_rank_batch(

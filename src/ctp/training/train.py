@@ -190,11 +190,10 @@ def train(
             if name not in stages or (run_dir / f"{name}.safetensors").is_file():
                 continue
             # The same initial weights on every rank; its own stream of windows per rank.
-            torch.manual_seed(cfg.train.seed + 100 * index)
+            seed = cfg.train.seed_of(name)
+            torch.manual_seed(seed + 100 * index)
             stage_sampler = id_sampler if name == "inverse_dynamics" else sampler
-            stage_sampler.rng = np.random.default_rng(
-                [cfg.train.seed, index] + ([rank] if rank else [])
-            )
+            stage_sampler.rng = np.random.default_rng([seed, index] + ([rank] if rank else []))
             stage = _build_stage(name, cfg, stage_sampler, device, run_dir, obs_dim, act_dim)
             run_stage(
                 stage,

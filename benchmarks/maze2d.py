@@ -193,7 +193,8 @@ def run_maze(env_id: str, args) -> None:
 def latency_race(env_id: str, run_dir: Path, args) -> dict:
     """One decision, 1 environment x 50 candidates: CTP (1, 2 steps) vs diffusion (every K),
     timed in interleaved rounds (`race_latencies`), with --latency-threads torch threads (the provenance's device names how many); with
-    --latency-bf16 the same again under bf16 autocast, in the same run (key "bf16")."""
+    --latency-bf16 the same again under bf16 autocast, in the same run (key "bf16"), and with
+    --latency-compile in fp32 with every denoiser under torch.compile (key "compiled")."""
     from ctp.eval.latency import component_costs, race_latencies
     from ctp.models import load_run
     from ctp.planning.planner import Planner
@@ -206,17 +207,23 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
         # (1, obs_dim); a goal-inpainted run's planner inpaints the maze's goal itself
         obs = _make(env_id).reset(seed=0)[0][None].astype(np.float32)
 
-        def race(amp: bool) -> dict:
-            planners = {}
-            for name in PLAN:
-                sampler, steps = _split(name)
-                planners[name] = Planner(
-                    models, sampler=sampler, steps=steps, candidates=50, device=args.device, amp=amp
+        def race(amp: bool, compile: bool = False) -> dict:
+            def planner(sampler: str, steps: int) -> Planner:
+                return Planner(
+                    models,
+                    sampler=sampler,
+                    steps=steps,
+                    candidates=50,
+                    device=args.device,
+                    amp=amp,
+                    compile=compile,
                 )
-            rows = race_latencies(planners, obs, warmup=2, repeats=10)  # interleaved: same drift
-            ctp = Planner(
-                models, sampler="ctm", steps=1, candidates=50, device=args.device, amp=amp
-            )
+
+            planners = {name: planner(*_split(name)) for name in PLAN}
+            # Interleaved rounds: every planner sees the same drift of the host. The warm-up
+            # calls also run the compiler when `compile` is on (one shape: it compiles once).
+            rows = race_latencies(planners, obs, warmup=2, repeats=10)
+            ctp = planners["ctm-1"]
             kind = torch.device(args.device).type
             with torch.autocast(kind, dtype=torch.bfloat16, enabled=amp):
                 c = component_costs(ctp, 1)["c"]
@@ -230,6 +237,8 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
         measured = {"env": env_id, **race(amp=False)}
         if args.latency_bf16:
             measured["bf16"] = race(amp=True)
+        if args.latency_compile:
+            measured["compiled"] = race(amp=False, compile=True)
         return measured | provenance(args.device)
     finally:
         torch.set_num_threads(threads)
@@ -611,8 +620,14 @@ def _seeds(r: dict) -> str:
 
 
 def _precisions(race: dict) -> list[tuple[str, dict]]:
-    """[(precision, measurements)] of one latency race: fp32, and bf16 autocast if measured."""
-    return [("fp32", race)] + ([("bf16 autocast", race["bf16"])] if "bf16" in race else [])
+    """[(precision, measurements)] of one latency race: fp32, then bf16 autocast and fp32 with
+    torch.compile where measured."""
+    out = [("fp32", race)]
+    if "bf16" in race:
+        out.append(("bf16 autocast", race["bf16"]))
+    if "compiled" in race:
+        out.append(("fp32, torch.compile", race["compiled"]))
+    return out
 
 
 def _timing_runs(name: str) -> list[dict]:
@@ -691,7 +706,7 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     shown = {n: r for n, r in races.items() if n in headline} or races  # the rest: in the tables
     for name, race in shown.items():
-        for (precision, r), style in zip(_precisions(race), ("-", "--"), strict=False):
+        for (precision, r), style in zip(_precisions(race), ("-", "--", ":"), strict=False):
             lat = r["latency_ms"]
             for sampler, marker in markers.items():
                 xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
@@ -739,6 +754,11 @@ def main() -> None:
         "--latency-bf16",
         action="store_true",
         help="also race under bf16 autocast (pays on CPUs with AMX; docs/choices.md)",
+    )
+    parser.add_argument(
+        "--latency-compile",
+        action="store_true",
+        help="also race in fp32 with the denoisers under torch.compile (docs/choices.md)",
     )
     parser.add_argument("--report-only", action="store_true", help="rewrite the report and stop")
     parser.add_argument("--device", default="cpu")

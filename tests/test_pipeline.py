@@ -28,7 +28,7 @@ REQUIRED = (
 )
 
 
-def test_tiny_pipeline_trains_and_evaluates_both_samplers(tmp_path, umaze_dataset):
+def test_tiny_pipeline_trains_and_evaluates_both_samplers(tmp_path, umaze_dataset, monkeypatch):
     run = train(preset("tiny", "maze2d-umaze-v1"), umaze_dataset, tmp_path / "run", progress=False)
     for name in ("teacher", "student", "inverse_dynamics", "critic"):
         assert (run / f"{name}.safetensors").is_file()
@@ -57,6 +57,20 @@ def test_tiny_pipeline_trains_and_evaluates_both_samplers(tmp_path, umaze_datase
     main([*args, "--device", "cpu", "--out", str(out), "--no-plot", "--no-progress"])
     bf16 = json.loads(out.read_text())
     assert bf16["precision"] == "bf16" and np.isfinite(bf16["normalized_score"]["mean"])
+    # --compile: the same episodes as the plain path ("aot_eager" traces without generating
+    # code, so the arithmetic, and with it every action, is the plain path's).
+    real = torch.compile
+    monkeypatch.setattr(torch, "compile", lambda m, **kw: real(m, backend="aot_eager", **kw))
+    runs = {}
+    for flag in ([], ["--compile"]):
+        out = tmp_path / f"compile{len(flag)}.json"
+        args = ["evaluate", str(run), "--episodes", "2", "--envs", "2", "--device", "cpu"]
+        main([*args, *flag, "--out", str(out), "--no-plot", "--no-progress"])
+        runs[bool(flag)] = json.loads(out.read_text())
+    torch._dynamo.reset()
+    assert runs[True]["compiled"] and not runs[False]["compiled"]
+    assert runs[True]["episode_scores"] == runs[False]["episode_scores"]
+    assert runs[True]["return"] == runs[False]["return"]
 
 
 def test_candidates_start_at_the_observation_and_selection_is_the_critic_argmax(

@@ -116,6 +116,8 @@ class Evaluate:
     """auto, cpu or cuda[:i]."""
     precision: Literal["auto", "fp32", "bf16"] = "auto"
     """Planning arithmetic: auto is bf16 autocast on CUDA and fp32 on the CPU (bf16 pays there only with AMX)."""
+    compile: bool = False
+    """torch.compile the denoiser (any device; the first decisions wait for the compiler, about 30 s on a CPU)."""
     out: Path | None = None
     """Results JSON (default: RUN_DIR/eval-<sampler>-<steps>.json); a PNG is written beside it."""
     plot: bool = True
@@ -250,6 +252,7 @@ def _evaluate(cmd: Evaluate) -> None:
         goal_inpainting=cmd.goal_inpainting,
         device=cmd.device,
         amp={"auto": None, "fp32": False, "bf16": True}[cmd.precision],
+        compile=cmd.compile,
         out=cmd.out,
         plot=cmd.plot,
         progress=cmd.progress,

@@ -141,12 +141,12 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert (bench.RESULTS / "maze2d-latency.png").stat().st_size > 0
 
 
-def test_a_met_latency_target_says_so_and_a_bf16_race_gets_its_own_verdict(bench):
+def test_a_met_latency_target_says_so_and_bf16_and_compiled_races_get_their_own_verdicts(bench):
     race = _race(ctp_ms=20.0, d20_ms=500.0, c=0.1)
-    race["bf16"] = {
-        k: v
-        for k, v in _race(ctp_ms=10.0, d20_ms=380.0, c=0.1).items()
-        if k in ("latency_ms", "c", "ratio_20_over_1", "ratio_ceiling")
+    keys = ("latency_ms", "c", "ratio_20_over_1", "ratio_ceiling")
+    race["bf16"] = {k: v for k, v in _race(ctp_ms=10.0, d20_ms=380.0, c=0.1).items() if k in keys}
+    race["compiled"] = {
+        k: v for k, v in _race(ctp_ms=14.0, d20_ms=420.0, c=0.2).items() if k in keys
     }
     _put(bench, "maze2d-medium-v1-latency", race)
     bench.write_report()
@@ -162,6 +162,10 @@ def test_a_met_latency_target_says_so_and_a_bf16_race_gets_its_own_verdict(bench
         "CTP-1 10.0 ms (target <= 15 ms: met)" in md
     )
     assert f"{label}, bf16 autocast: CTP-1 10.0 ms, diffusion-20 380.0 ms, ratio 38.0x" in md
+    assert (
+        f"{label}, fp32, torch.compile: latency ratio 30.0x (target >= 30x and >= 90 % of 32.7x: "
+        "met); CTP-1 14.0 ms (target <= 15 ms: met)" in md
+    )
 
 
 def test_runs_with_a_longer_teacher_get_their_own_rows(bench):

@@ -108,3 +108,25 @@ def test_a_run_resumes_on_another_device_but_not_with_other_settings():
     assert cfg.trains_as(moved) and moved.trains_as(cfg)
     reseeded = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=1))
     assert not cfg.trains_as(reseeded)
+
+
+def test_inverse_dynamics_seed_redraws_that_stage_alone(tmp_path, umaze_dataset):
+    """inverse_dynamics_seed changes the inverse dynamics' weights and no other stage's; unset,
+    or set to the run's own seed, it trains exactly as before."""
+    cfg = tiny_config(4)
+    with_seed = {
+        z: dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, inverse_dynamics_seed=z))
+        for z in (0, 7)
+    }
+    assert with_seed[7].train.seed_of("inverse_dynamics") == 7
+    assert with_seed[7].train.seed_of("teacher") == cfg.train.seed_of("inverse_dynamics") == 0
+    runs = {"plain": train(cfg, umaze_dataset, tmp_path / "plain", progress=False)}
+    for z, c in with_seed.items():
+        runs[z] = train(c, umaze_dataset, tmp_path / f"seed{z}", progress=False)
+    weights = {k: _weights(run) for k, run in runs.items()}
+    for key, value in weights["plain"].items():
+        assert torch.equal(value, weights[0][key]), key
+        if not key.startswith("inverse_dynamics/"):
+            assert torch.equal(value, weights[7][key]), key
+    ids = [k for k in weights["plain"] if k.startswith("inverse_dynamics/")]
+    assert ids and not all(torch.equal(weights["plain"][k], weights[7][k]) for k in ids)

@@ -113,8 +113,8 @@ def component_costs(
 ) -> dict[str, Any]:
     """Median time of one denoiser evaluation and of the selection, on an E * N plan batch.
 
-    The denoiser is the planner's own (the CTM student's jump t_N -> epsilon, or one teacher
-    evaluation at sigma_max). Selection is what the planner does after sampling: the critic on
+    The denoiser is the planner's own, compiled when the planner compiles it (the CTM student's
+    jump t_N -> epsilon, or one teacher evaluation at sigma_max). Selection is what the planner does after sampling: the critic on
     all E * N plans (E * N, H, obs_dim), the argmax per environment and the inverse dynamics on
     the E chosen plans. Returns denoiser_ms, critic_invdyn_ms and c = critic_invdyn / denoiser.
     """
@@ -128,15 +128,16 @@ def component_costs(
     sigma_max = torch.full((E * N,), cfg.edm.sigma_max, device=device)
     sigma_min = torch.full((E * N,), cfg.edm.sigma_min, device=device)
 
+    net = planner.denoiser  # the module the planner calls (compiled when it compiles)
     if planner.sampler == "ctm":
 
         def denoise() -> object:
-            return m.student(x, sigma_max, sigma_min, cond)
+            return net(x, sigma_max, sigma_min, cond)
 
     else:
 
         def denoise() -> object:
-            return m.teacher(x, sigma_max, cond)
+            return net(x, sigma_max, cond)
 
     def select() -> object:
         values = m.critic(x).view(E, N)  # (E, N)

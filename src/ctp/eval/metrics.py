@@ -105,6 +105,7 @@ def results_dict(
         "candidates": int(planner.candidates),
         "nfe_per_decision": int(planner.nfe_per_decision),
         "precision": "bf16" if getattr(planner, "amp", False) else "fp32",
+        "compiled": bool(getattr(planner, "compiled", False)),
         "episodes": int(episodes),
         "num_envs": int(run.num_envs),
         "seed": int(seed),

@@ -32,6 +32,7 @@ def evaluate_run(
     goal_inpainting: bool = False,
     device: str = "auto",
     amp: bool | None = None,
+    compile: bool = False,
     out: str | Path | None = None,
     plot: bool = True,
     progress: bool = True,
@@ -42,7 +43,8 @@ def evaluate_run(
     With K > 1 processes (see module docstring) every rank returns the merged results and the
     results path, which only rank 0 writes; the picture (episode 0's recording, run by rank 0)
     is drawn and returned by rank 0 alone. `num_envs` environments run at a time in each process.
-    `amp`: the planner's bf16 autocast (None: on CUDA only; ctp.planning.planner).
+    `amp`: the planner's bf16 autocast (None: on CUDA only; ctp.planning.planner). `compile`:
+    torch.compile the planner's denoiser (the first decisions wait for the compiler).
     """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -62,6 +64,7 @@ def evaluate_run(
             schedule=schedule,
             seed=seed,
             amp=amp,
+            compile=compile,
         )
         run = evaluate(
             planner,

@@ -177,6 +177,12 @@ class Planner:
         return cls(load_run(run_dir, device=dev), device=dev, **kwargs)
 
     @property
+    def denoiser(self) -> nn.Module:
+        """The network a decision evaluates: the student for CTM, the teacher for diffusion
+        (compiled when `compile` is on)."""
+        return self._denoiser
+
+    @property
     def nfe_per_decision(self) -> int:
         """Denoiser evaluations per decision: `steps` for CTM, 2K - 1 for Heun with K steps."""
         return self.steps if self.sampler == "ctm" else 2 * self.steps - 1

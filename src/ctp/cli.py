@@ -117,7 +117,7 @@ class Evaluate:
     precision: Literal["auto", "fp32", "bf16"] = "auto"
     """Planning arithmetic: auto is bf16 autocast on CUDA and fp32 on the CPU (bf16 pays there only with AMX)."""
     compile: bool = False
-    """torch.compile the denoiser (any device; the first decisions wait for the compiler, about 30 s on a CPU)."""
+    """torch.compile the denoiser (any device; the first decisions wait for the compiler; a CPU needs a C++ compiler)."""
     out: Path | None = None
     """Results JSON (default: RUN_DIR/eval-<sampler>-<steps>.json); a PNG is written beside it."""
     plot: bool = True

@@ -192,3 +192,16 @@ def test_inverse_dynamics_switches_reach_the_resolved_config(capsys, tmp_path):
     assert cfg["heads"]["inverse_dynamics_relative"] == 2
     assert cfg["heads"]["inverse_dynamics_target_dims"] == 2
     assert cfg["train"]["inverse_dynamics_noise"] == 0.05
+
+
+def test_compile_without_a_cpp_compiler(capsys, tmp_path, umaze_dataset, monkeypatch):
+    from ctp.training.train import train
+    from helpers import tiny_config
+
+    run = train(tiny_config(2), umaze_dataset, tmp_path / "run", progress=False)
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))  # no g++, clang++ or c++ on it
+    monkeypatch.delenv("CXX", raising=False)
+    args = ["evaluate", str(run), "--episodes", "1", "--device", "cpu", "--compile"]
+    code, _, err = run_cli(capsys, *args, "--no-plot", "--no-progress")
+    assert_one_line_error(code, err, "C++ compiler")
+    assert not (run / "eval-ctm-1.json").exists()  # nothing written

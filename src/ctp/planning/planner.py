@@ -96,6 +96,16 @@ class _CapturedDecision:
         return tuple(o.clone() for o in self.outputs)
 
 
+def _check_cpu_compiler() -> None:
+    """torch.compile on the CPU generates C++: fail early, in one line, where no compiler is."""
+    import os
+    import shutil
+
+    names = [os.environ.get("CXX", ""), "g++", "clang++", "c++"]
+    if not any(name and shutil.which(name) for name in names):
+        raise CTPError("compile on the CPU needs a C++ compiler (g++ or clang++, or $CXX) on PATH")
+
+
 class Planner:
     """Turns observations into actions with a trained run (see module docstring)."""
 
@@ -159,6 +169,8 @@ class Planner:
         self.cuda_graphs = cuda_graphs and on_cuda and sampler == "ctm"
         self.compiled = compile
         denoiser: nn.Module = models.student if sampler == "ctm" else models.teacher
+        if compile and self.device.type == "cpu":
+            _check_cpu_compiler()
         self._denoiser = torch.compile(denoiser) if compile else denoiser
         self._captured: _CapturedDecision | None = None
         edm = cfg.edm

@@ -192,9 +192,10 @@ def run_maze(env_id: str, args) -> None:
 
 def latency_race(env_id: str, run_dir: Path, args) -> dict:
     """One decision, 1 environment x 50 candidates: CTP (1, 2 steps) vs diffusion (every K),
-    timed in interleaved rounds (`race_latencies`), with --latency-threads torch threads (the provenance's device names how many); with
-    --latency-bf16 the same again under bf16 autocast, in the same run (key "bf16"), and with
-    --latency-compile in fp32 with every denoiser under torch.compile (key "compiled")."""
+    timed in interleaved rounds (`race_latencies`), with --latency-threads torch threads (the
+    provenance's device names how many); with --latency-bf16 the same again under bf16
+    autocast, in the same run (key "bf16"), and with --latency-compile in fp32 with every
+    denoiser under torch.compile (key "compiled")."""
     from ctp.eval.latency import component_costs, race_latencies
     from ctp.models import load_run
     from ctp.planning.planner import Planner

@@ -114,9 +114,9 @@ def component_costs(
     """Median time of one denoiser evaluation and of the selection, on an E * N plan batch.
 
     The denoiser is the planner's own, compiled when the planner compiles it (the CTM student's
-    jump t_N -> epsilon, or one teacher evaluation at sigma_max). Selection is what the planner does after sampling: the critic on
-    all E * N plans (E * N, H, obs_dim), the argmax per environment and the inverse dynamics on
-    the E chosen plans. Returns denoiser_ms, critic_invdyn_ms and c = critic_invdyn / denoiser.
+    jump t_N -> epsilon, or one teacher evaluation at sigma_max). Selection is what the planner
+    does after sampling: the critic on all E * N plans (E * N, H, obs_dim), the argmax per
+    environment and the inverse dynamics on the E chosen plans. Returns denoiser_ms, critic_invdyn_ms and c = critic_invdyn / denoiser.
     """
     if E < 1:
         raise CTPError(f"E must be at least 1, got {E}")

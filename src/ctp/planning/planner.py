@@ -23,6 +23,8 @@ step; see ctp.eval.rollout).
 from __future__ import annotations
 
 import contextlib
+import os
+import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -98,9 +100,6 @@ class _CapturedDecision:
 
 def _check_cpu_compiler() -> None:
     """torch.compile on the CPU generates C++: fail early, in one line, where no compiler is."""
-    import os
-    import shutil
-
     names = [os.environ.get("CXX", ""), "g++", "clang++", "c++"]
     if not any(name and shutil.which(name) for name in names):
         raise CTPError("compile on the CPU needs a C++ compiler (g++ or clang++, or $CXX) on PATH")

@@ -459,18 +459,34 @@ def write_report() -> None:
     _plots(all_results, races, set(headline.values()))
 
 
+def _redrawn(all_results: dict, name: str) -> str:
+    """CTP 1 step of `name` with its inverse dynamics retrained on other seeds (the sets
+    `<name>-idseed<Z>`, maze2d_scale.py --inverse-dynamics-seed Z), in seed order."""
+    pattern = re.compile(re.escape(name) + r"-idseed(\d+)")
+    cells = []
+    for other, results in all_results.items():
+        m = pattern.fullmatch(other)
+        ctp = next((r for r in results if (r["sampler"], r["steps"]) == ("ctm", 1)), None)
+        if m and ctp:
+            cells.append(
+                (int(m[1]), f"{_fmt(ctp['normalized_score'])} (n={ctp['episodes']}, seed {m[1]})")
+            )
+    return "; ".join(cell for _, cell in sorted(cells)) or "not run"
+
+
 def _headline(all_results: dict, headline: dict) -> list[str]:
-    """One row per maze: its preset set's CTP 1 and 2 steps and diffusion K = 20, and CTP 1 step
-    re-run on other start seeds, beside the paper's numbers."""
+    """One row per maze: its preset set's CTP 1 and 2 steps and diffusion K = 20, CTP 1 step
+    re-run on other start seeds and with the inverse dynamics retrained on other seeds,
+    beside the paper's numbers."""
     lines = [
-        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id in MAZES.values():
         p = PAPER[env_id]
         name = headline.get(env_id)
         if name is None:
-            cells = ["no committed set trains as the preset does today", *["-"] * 4]
+            cells = ["no committed set trains as the preset does today", *["-"] * 5]
         else:
             by = {(r["sampler"], r["steps"]): r for r in all_results.get(name, [])}
             reseeded = "; ".join(
@@ -481,6 +497,7 @@ def _headline(all_results: dict, headline: dict) -> list[str]:
                 f"`{name}`",
                 _cell(by, ("ctm", 1)),
                 reseeded or "not run",
+                _redrawn(all_results, name),
                 *(_cell(by, key) for key in [("ctm", 2), ("diffusion", 20)]),
             ]
         lines.append(

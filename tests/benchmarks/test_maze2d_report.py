@@ -224,15 +224,22 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     _put(bench, f"{chosen}-ctm-1-seed200", _evaluation("ctm", 1, 150.0, 30, 900.0) | {"seed": 200})
     bf16 = _evaluation("ctm", 1, 140.0, 150, 600.0) | {"precision": "bf16"}
     _put(bench, f"{chosen}-ctm-1-bf16", bf16)  # a rerun, not an other-seeds cell
+    for z, score in ((12, 30.0), (3, 60.0)):  # the inverse dynamics retrained on other seeds
+        _put(bench, f"{chosen}-idseed{z}-ctm-1", _evaluation("ctm", 1, score, 150, 900.0))
+    _put(bench, f"{chosen}-idseed4-ctm-2", _evaluation("ctm", 2, 1.0, 150, 900.0))  # not CTP-1
 
     assert bench.preset_sets() == {"maze2d-umaze-v1": chosen}
     bench.write_report()
     md = (bench.RESULTS / "maze2d.md").read_text()
     assert (
         f"| maze2d-umaze-v1 | `{chosen}` | 140.0 ± 2.0 (n=150) | 150.0 ± 2.0 (n=30, seeds 200-229); "
-        "110.0 ± 2.0 (n=150, seeds 1000-1149) | 145.0 ± 2.0 (n=150) | not run | 154.1" in md
+        "110.0 ± 2.0 (n=150, seeds 1000-1149) | 60.0 ± 2.0 (n=150, seed 3); 30.0 ± 2.0 (n=150, "
+        "seed 12) | 145.0 ± 2.0 (n=150) | not run | 154.1" in md
     )
-    assert "| maze2d-medium-v1 | no committed set trains as the preset does today | - | - |" in md
+    assert (
+        "| maze2d-medium-v1 | no committed set trains as the preset does today | - | - | - | - | - |"
+        in md
+    )
     headline, every = md.split("## Targets")[1].split("Every set:")
     assert "CTP-1 140.0 (n=150) vs paper Diffuser 113.9: met" in headline
     assert (

@@ -263,11 +263,18 @@ def _cell(by: dict, key: tuple, score: str = "normalized_score") -> str:
     return _fmt(by[key][score]) + f" (n={by[key]['episodes']})"
 
 
-def _budgets(name: str) -> tuple[int, int, int, int, float]:
-    """(teacher steps, inverse-dynamics steps, relative dims, target dims, noise; 0 where not
-    given) of a run with a longer teacher."""
+def _budgets(name: str) -> tuple[int, int, int, int, float, int]:
+    """(teacher steps, inverse-dynamics steps, relative dims, target dims, noise, inverse-dynamics
+    seed; 0 where not given) of a run with a longer teacher: a total order of such runs."""
     m = TEACHER_SUFFIX.search(name)
-    return int(m[1]), int(m[2] or 0), int(m[3] or 0), int(m[4] or 0), float(m[5] or 0)
+    return (
+        int(m[1]),
+        int(m[2] or 0),
+        int(m[3] or 0),
+        int(m[4] or 0),
+        float(m[5] or 0),
+        int(m[6] or 0),
+    )
 
 
 def trained_set(want, env_id: str, paths: str) -> str | None:
@@ -383,9 +390,9 @@ def write_report() -> None:
         "trained on the dataset as one continuous trajectory. Except for the goal-arrival rows",
         "the critic is fitted to the discounted sum of the sparse rewards. The joined-trajectory",
         "checkpoints have the first latency races (each planner timed in turn) and 10-minute",
-        "timing runs; the headline sets have their own, timed in interleaved rounds, in fp32 and",
-        "under bf16 autocast. A goal-inpainted plan has the goal written into it beside the first",
-        "state, which adds no network work.",
+        "timing runs; the headline sets have their own, timed in interleaved rounds, in fp32,",
+        "under bf16 autocast and with the denoisers compiled. A goal-inpainted plan has the goal",
+        "written into it beside the first state, which adds no network work.",
         'A row naming "teacher N steps" is that set retrained with only the teacher\'s step count',
         'changed (`benchmarks/maze2d_scale.py`); "inverse dynamics ..." after it means only the',
         "inverse dynamics was retrained on top of it, as the label says (steps, inputs, noise on",
@@ -466,8 +473,10 @@ def _redrawn(all_results: dict, name: str) -> str:
     cells = []
     for other, results in all_results.items():
         m = pattern.fullmatch(other)
+        if m is None:
+            continue
         ctp = next((r for r in results if (r["sampler"], r["steps"]) == ("ctm", 1)), None)
-        if m and ctp:
+        if ctp:
             cells.append(
                 (int(m[1]), f"{_fmt(ctp['normalized_score'])} (n={ctp['episodes']}, seed {m[1]})")
             )
@@ -684,8 +693,7 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     """maze2d-score.png: per maze, normalized score against denoising steps for the headline
     set and each set evaluated at more than one setting (other single points are in the tables
     only); maze2d-latency.png: decision latency against steps for the headline sets' latency
-    races (every race if none has one). Log
-    x-axis, both samplers on each."""
+    races (every race if none has one). Log x-axis, both samplers on each."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -116,7 +116,8 @@ def component_costs(
     The denoiser is the planner's own, compiled when the planner compiles it (the CTM student's
     jump t_N -> epsilon, or one teacher evaluation at sigma_max). Selection is what the planner
     does after sampling: the critic on all E * N plans (E * N, H, obs_dim), the argmax per
-    environment and the inverse dynamics on the E chosen plans. Returns denoiser_ms, critic_invdyn_ms and c = critic_invdyn / denoiser.
+    environment and the inverse dynamics on the E chosen plans. Returns denoiser_ms,
+    critic_invdyn_ms and c = critic_invdyn / denoiser.
     """
     if E < 1:
         raise CTPError(f"E must be at least 1, got {E}")

@@ -8,6 +8,8 @@ quality grows with the teacher's budget. Resumable like `ctp train`: re-run the 
     python benchmarks/maze2d_scale.py --maze medium --teacher-steps 30000
     python benchmarks/maze2d_scale.py --maze medium --teacher-steps 30000 \
         --inverse-dynamics-steps 20000 --inverse-dynamics-relative 2
+    python benchmarks/maze2d_scale.py --maze umaze --teacher-steps 10000 \
+        --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.02 --student-steps 5000
 """
 
 from __future__ import annotations
@@ -28,10 +30,11 @@ def scaled_name(
     noise: float = 0.0,
     target_dims: int = 0,
     id_seed: int | None = None,
+    student_steps: int | None = None,
 ) -> str:
     """The run folder of `paths` with a teacher of `teacher_steps` steps (and an inverse
     dynamics of `id_steps` steps, on `relative` position dims, trained with `noise` and seed
-    `id_seed`, when given)."""
+    `id_seed`, and a student of `student_steps` steps, when given)."""
     name = f"{run_name(env_id, paths)}-teacher{teacher_steps}"
     if id_steps is not None:
         name += f"-id{id_steps}"
@@ -43,21 +46,19 @@ def scaled_name(
         name += f"-idnoise{noise:g}"
     if id_seed is not None:
         name += f"-idseed{id_seed}"
+    if student_steps is not None:
+        name += f"-student{student_steps}"
     return name
 
 
-def _reuse(source: Path, run_dir: Path) -> None:
-    """Start run_dir from the finished teacher, student and critic of `source` (same data and
-    normalisers; none of them depends on the inverse dynamics)."""
+def _reuse(source: Path, run_dir: Path, retrained: str) -> None:
+    """Start run_dir from the finished stages of `source` other than `retrained` (same data
+    and normalisers; no stage reads the inverse dynamics' or the student's weights)."""
     import shutil
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    for name in (
-        "normalizers.json",
-        "teacher.safetensors",
-        "student.safetensors",
-        "critic.safetensors",
-    ):
+    kept = ("teacher", "student", "inverse_dynamics", "critic")
+    for name in ["normalizers.json"] + [f"{k}.safetensors" for k in kept if k != retrained]:
         if not (run_dir / name).is_file():
             shutil.copy(source / name, run_dir / name)
 
@@ -117,6 +118,13 @@ def main() -> None:
         help="train.inverse_dynamics_seed (with --inverse-dynamics-steps): retrain the inverse "
         "dynamics with another seed, the other stages still copied from the seed-0 set",
     )
+    parser.add_argument(
+        "--student-steps",
+        type=int,
+        help="retrain the CTM student alone for this many steps (with --inverse-dynamics-steps):"
+        " teacher, inverse dynamics and critic are copied from the set the other options name,"
+        " which must be trained",
+    )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--paths", choices=list(RUNS), default=DEFAULT_PATHS)
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
@@ -148,20 +156,30 @@ def main() -> None:
             cfg.heads, inverse_dynamics_relative=relative, inverse_dynamics_target_dims=target_dims
         )
         cfg = replace(cfg, train=train_cfg, heads=heads)
+    student_steps = args.student_steps
+    if student_steps is not None:
+        if id_steps is None or student_steps < 1:
+            parser.error("--student-steps must be positive and needs --inverse-dynamics-steps")
+        student = replace(cfg.train.student, steps=student_steps)
+        cfg = replace(cfg, train=replace(cfg.train, student=student))
     dataset = args.data_dir / f"{env_id}.hdf5"
     if not dataset.is_file():
         generate_maze2d(env_id, dataset, seed=0, progress=True)
-    name = scaled_name(
-        env_id, args.paths, args.teacher_steps, id_steps, relative, noise, target_dims, id_seed
-    )
+    id_options = (id_steps, relative, noise, target_dims, id_seed)
+    name = scaled_name(env_id, args.paths, args.teacher_steps, *id_options, student_steps)
     run_dir = CHECKPOINTS / name
-    if id_steps is not None:
+    if student_steps is not None:
+        source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps, *id_options)
+        if not (source / "inverse_dynamics.safetensors").is_file():
+            parser.error(f"{source} is not trained: run without --student-steps first")
+        _reuse(source, run_dir, retrained="student")
+    elif id_steps is not None:
         source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps)
         if args.teacher_steps == run_config(args.preset, env_id, args.paths).train.teacher.steps:
             source = CHECKPOINTS / run_name(env_id, args.paths)  # the preset's own set
         if not (source / "critic.safetensors").is_file():
             parser.error(f"{source} is not trained: run without --inverse-dynamics-steps first")
-        _reuse(source, run_dir)
+        _reuse(source, run_dir, retrained="inverse_dynamics")
     while not (run_dir / "teacher.safetensors").is_file():
         train(cfg, dataset, run_dir, stages=["teacher"], stop_after=args.snapshot_every)
         print(f"{run_dir.name}: teacher snapshot at step {_snapshot(run_dir)}", flush=True)

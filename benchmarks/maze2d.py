@@ -54,9 +54,10 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
 # A run with a longer teacher, and maybe another inverse dynamics (maze2d_scale.py):
-# -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>][-idseed<Z>]
+# -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>][-idseed<Z>][-student<N>]
 ID_SUFFIX = (
     r"(?:-id(\d+))?(?:-rel(\d+))?(?:-tgt(\d+))?(?:-idnoise(\d+(?:\.\d+)?))?(?:-idseed(\d+))?"
+    r"(?:-student(\d+))?"
 )
 TEACHER_SUFFIX = re.compile(r"-teacher(\d+)" + ID_SUFFIX + "$")
 # Training data of a set of checkpoints -> (run-name suffix, label, DataConfig fields); `paths`
@@ -125,6 +126,8 @@ def _label(name: str) -> str:
         label += f", trained with noise {longer[5]} on s_(k+M)"
     if longer[6]:
         label += f", inverse-dynamics training seed {longer[6]}"
+    if longer[7]:
+        label += f", student {int(longer[7]):,} steps"
     return label
 
 
@@ -263,9 +266,10 @@ def _cell(by: dict, key: tuple, score: str = "normalized_score") -> str:
     return _fmt(by[key][score]) + f" (n={by[key]['episodes']})"
 
 
-def _budgets(name: str) -> tuple[int, int, int, int, float, int]:
+def _budgets(name: str) -> tuple[int, int, int, int, float, int, int]:
     """(teacher steps, inverse-dynamics steps, relative dims, target dims, noise, inverse-dynamics
-    seed; 0 where not given) of a run with a longer teacher: a total order of such runs."""
+    seed, student steps; 0 where not given) of a run with a longer teacher: a total order of
+    such runs."""
     m = TEACHER_SUFFIX.search(name)
     return (
         int(m[1]),
@@ -274,6 +278,7 @@ def _budgets(name: str) -> tuple[int, int, int, int, float, int]:
         int(m[4] or 0),
         float(m[5] or 0),
         int(m[6] or 0),
+        int(m[7] or 0),
     )
 
 
@@ -466,10 +471,11 @@ def write_report() -> None:
     _plots(all_results, races, set(headline.values()))
 
 
-def _redrawn(all_results: dict, name: str) -> str:
-    """CTP 1 step of `name` with its inverse dynamics retrained on other seeds (the sets
-    `<name>-idseed<Z>`, maze2d_scale.py --inverse-dynamics-seed Z), in seed order."""
-    pattern = re.compile(re.escape(name) + r"-idseed(\d+)")
+def _retrained(all_results: dict, name: str, suffix: str, what: str) -> str:
+    """CTP 1 step of `name` with one stage retrained (the sets `<name>-<suffix><Z>`,
+    maze2d_scale.py: `idseed`, the inverse dynamics on seed Z; `student`, the student for Z
+    steps), in the order of Z; each cell names Z through the format string `what`."""
+    pattern = re.compile(re.escape(name) + "-" + suffix + r"(\d+)")
     cells = []
     for other, results in all_results.items():
         m = pattern.fullmatch(other)
@@ -477,25 +483,26 @@ def _redrawn(all_results: dict, name: str) -> str:
             continue
         ctp = next((r for r in results if (r["sampler"], r["steps"]) == ("ctm", 1)), None)
         if ctp:
-            cells.append(
-                (int(m[1]), f"{_fmt(ctp['normalized_score'])} (n={ctp['episodes']}, seed {m[1]})")
+            cell = (
+                f"{_fmt(ctp['normalized_score'])} (n={ctp['episodes']}, {what.format(int(m[1]))})"
             )
+            cells.append((int(m[1]), cell))
     return "; ".join(cell for _, cell in sorted(cells)) or "not run"
 
 
 def _headline(all_results: dict, headline: dict) -> list[str]:
     """One row per maze: its preset set's CTP 1 and 2 steps and diffusion K = 20, CTP 1 step
-    re-run on other start seeds and with the inverse dynamics retrained on other seeds,
-    beside the paper's numbers."""
+    re-run on other start seeds, with the inverse dynamics retrained on other seeds and with
+    the student distilled for longer, beside the paper's numbers."""
     lines = [
-        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 1 step, student distilled longer (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id in MAZES.values():
         p = PAPER[env_id]
         name = headline.get(env_id)
         if name is None:
-            cells = ["no committed set trains as the preset does today", *["-"] * 5]
+            cells = ["no committed set trains as the preset does today", *["-"] * 6]
         else:
             by = {(r["sampler"], r["steps"]): r for r in all_results.get(name, [])}
             reseeded = "; ".join(
@@ -506,7 +513,8 @@ def _headline(all_results: dict, headline: dict) -> list[str]:
                 f"`{name}`",
                 _cell(by, ("ctm", 1)),
                 reseeded or "not run",
-                _redrawn(all_results, name),
+                _retrained(all_results, name, "idseed", "seed {:,}"),
+                _retrained(all_results, name, "student", "{:,} student steps"),
                 *(_cell(by, key) for key in [("ctm", 2), ("diffusion", 20)]),
             ]
         lines.append(

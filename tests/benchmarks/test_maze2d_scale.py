@@ -1,0 +1,75 @@
+"""maze2d_scale.py's retraining of one stage on a finished set: what is copied, what is trained."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+SOURCE = "maze2d-umaze-v1-goal_inpainting-teacher10000-id20000-idnoise0.02"
+STAGE_FILES = [f"{k}.safetensors" for k in ("teacher", "student", "inverse_dynamics", "critic")]
+
+
+@pytest.fixture
+def scale(tmp_path, monkeypatch, load_benchmark):
+    import ctp.training.train
+
+    module = load_benchmark("maze2d_scale.py")
+    monkeypatch.setattr(module, "CHECKPOINTS", tmp_path / "checkpoints")
+    calls = []
+    monkeypatch.setattr(ctp.training.train, "train", lambda cfg, *a, **k: calls.append((cfg, a)))
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "maze2d-umaze-v1.hdf5").write_bytes(b"not read: train() is replaced")
+    module.calls, module.tmp = calls, tmp_path
+    return module
+
+
+def _finished_source(scale) -> None:
+    source = scale.CHECKPOINTS / SOURCE
+    source.mkdir(parents=True)
+    for name in ["normalizers.json", *STAGE_FILES]:
+        (source / name).write_text(f"{name} of the source set")
+
+
+def _main(scale, monkeypatch, *options: str) -> None:
+    argv = ["maze2d_scale.py", "--maze", "umaze", "--teacher-steps", "10000"]
+    argv += ["--inverse-dynamics-steps", "20000", "--inverse-dynamics-noise", "0.02"]
+    monkeypatch.setattr(sys, "argv", [*argv, *options, "--data-dir", str(scale.tmp / "data")])
+    scale.main()
+
+
+def test_student_steps_retrain_the_student_alone_on_the_finished_set(scale, monkeypatch):
+    _finished_source(scale)
+    _main(scale, monkeypatch, "--student-steps", "5000")
+    run_dir = scale.CHECKPOINTS / f"{SOURCE}-student5000"
+    copied = {p.name: p.read_text() for p in run_dir.iterdir()}
+    kept = ["normalizers.json", "teacher.safetensors", "inverse_dynamics.safetensors"]
+    kept.append("critic.safetensors")
+    assert copied == {name: f"{name} of the source set" for name in kept}
+    ((cfg, (_, trained_dir)),) = scale.calls
+    assert trained_dir == run_dir
+    assert cfg.train.student.steps == 5000
+    assert cfg.train.inverse_dynamics.steps == 20000 and cfg.train.inverse_dynamics_noise == 0.02
+    assert cfg.train.teacher.steps == 10000
+    preset_student = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting").train.student
+    assert (cfg.train.student.lr, cfg.train.student.batch_size) == (
+        preset_student.lr,
+        preset_student.batch_size,
+    )
+
+
+def test_student_steps_need_a_finished_set_and_the_inverse_dynamics_options(
+    scale, monkeypatch, capsys
+):
+    with pytest.raises(SystemExit) as err:
+        _main(scale, monkeypatch, "--student-steps", "5000")
+    assert err.value.code == 2
+    assert f"{SOURCE} is not trained: run without --student-steps first" in capsys.readouterr().err
+    argv = ["maze2d_scale.py", "--maze", "umaze", "--teacher-steps", "10000"]
+    monkeypatch.setattr(sys, "argv", [*argv, "--student-steps", "5000"])
+    with pytest.raises(SystemExit):
+        scale.main()
+    assert "--student-steps must be positive and needs --inverse-dynamics-steps" in (
+        capsys.readouterr().err
+    )
+    assert scale.calls == [] and not (scale.CHECKPOINTS / f"{SOURCE}-student5000").exists()

@@ -105,7 +105,7 @@ class TrainConfig:
     checkpoint_every: int = 5_000
     """Steps between resumable training-state checkpoints."""
     log_every: int = 100
-    """Steps between lines in metrics.jsonl."""
+    """Steps between lines in metrics.jsonl (each line: every metric's mean over those steps)."""
     seed: int = 0
     """Seed of data sampling, noise and initialisation."""
     device: str = "auto"

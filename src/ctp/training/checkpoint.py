@@ -3,7 +3,7 @@
 Layout of RUN_DIR:
   config.json                 the resolved RunConfig
   normalizers.json            state, action and return normalisation statistics
-  metrics.jsonl               one JSON object per logged step
+  metrics.jsonl               one JSON object per log_every steps (metric means)
   teacher.safetensors         EMA teacher D_phi            (written when its stage finishes)
   student.safetensors         CTM student (the EMA target)  "
   inverse_dynamics.safetensors, critic.safetensors           "

@@ -47,7 +47,9 @@ def run_stage(
     `stop_after` ends the call early after that many steps and `time_limit_s` after the step
     that crosses that many wall-clock seconds (for tests and time-boxed runs); the state is
     checkpointed so the next call resumes. The final weights are written only when the stage
-    reaches `total_steps`.
+    reaches `total_steps`. Every `log_every` steps one line goes to metrics.jsonl with each
+    metric's mean over the steps since the previous line that returned it (a stage may return
+    other metrics on other steps, as the student does on its discriminator steps).
     """
     from tqdm import tqdm
 
@@ -79,6 +81,7 @@ def run_stage(
     with contextlib.ExitStack() as stack:
         stack.enter_context(bar)
         log = stack.enter_context(open(run_dir / "metrics.jsonl", "a")) if main else None
+        window: dict[str, list[float]] = {}  # metric -> its values since the last line
         for step in range(start, end):
             metrics = stage.step(step)
             out_of_time = deadline is not None and time.monotonic() >= deadline
@@ -90,12 +93,16 @@ def run_stage(
                     f"{step}; the last good checkpoint is kept in {state_path}"
                 )
             done = step + 1
+            for name, value in metrics.items():
+                window.setdefault(name, []).append(value)
             if log is not None and (done % log_every == 0 or done == end or out_of_time):
                 seconds = round(time.monotonic() - began, 3)  # since this call began
-                line = {"stage": stage.name, "step": done, **metrics, "seconds": seconds}
+                means = {name: sum(values) / len(values) for name, values in window.items()}
+                line = {"stage": stage.name, "step": done, **means, "seconds": seconds}
                 log.write(json.dumps(line) + "\n")
                 log.flush()
-                bar.set_postfix(loss=f"{metrics.get('loss', next(iter(metrics.values()))):.4g}")
+                bar.set_postfix(loss=f"{means.get('loss', next(iter(means.values()))):.4g}")
+                window.clear()
             bar.update(1)
             if out_of_time:
                 break

@@ -63,11 +63,24 @@ def device_name(device) -> str:
     return f"{cpu_model()} ({torch.get_num_threads()} threads)"
 
 
+def command_line(argv: list[str] | None = None) -> str:
+    """The command as a user re-types it: `python -m ctp` and the `ctp` script go by their
+    names, not by the paths the interpreter saw (a checkout's src/ctp/__main__.py, a virtual
+    environment's bin/ctp); other programs (benchmark scripts) keep their path as given."""
+    argv = list(sys.argv if argv is None else argv)
+    program = Path(argv[0]) if argv else Path()
+    if program.name == "__main__.py" and program.parent.name == "ctp":
+        argv[:1] = ["python", "-m", "ctp"]
+    elif program.name == "ctp":
+        argv[0] = "ctp"
+    return " ".join(shlex.quote(a) for a in argv)
+
+
 def provenance(device="cpu") -> dict:
     return {
         "git_commit": git_commit(),
         "device": device_name(device),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "command": " ".join(shlex.quote(a) for a in sys.argv),
+        "command": command_line(),
         "python": platform.python_version(),
     }

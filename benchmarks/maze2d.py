@@ -402,7 +402,9 @@ def write_report() -> None:
         'changed (`benchmarks/maze2d_scale.py`); "inverse dynamics ..." after it means only the',
         "inverse dynamics was retrained on top of it, as the label says (steps, inputs, noise on",
         'its training targets; docs/choices.md, "Maze2D inverse dynamics, measured"); a set with',
-        "teacher 10,000 steps shares the preset's own set's teacher, student and critic.",
+        "teacher 10,000 steps shares the preset's own set's teacher, student and critic. A",
+        '"student N steps" at the end means only the student was distilled again, for N steps,',
+        "on top of the set the rest of the label names (its teacher, inverse dynamics and critic).",
         "`maze2d-plans.md` checks the plans of these checkpoints against the maze's walls without",
         "a rollout, for every sampler setting.",
     ]

@@ -170,7 +170,8 @@ def main() -> None:
     run_dir = CHECKPOINTS / name
     if student_steps is not None:
         source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps, *id_options)
-        if not (source / "inverse_dynamics.safetensors").is_file():
+        kept = ("teacher", "inverse_dynamics", "critic")
+        if not all((source / f"{k}.safetensors").is_file() for k in kept):
             parser.error(f"{source} is not trained: run without --student-steps first")
         _reuse(source, run_dir, retrained="student")
     elif id_steps is not None:

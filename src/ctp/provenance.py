@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime
+import os
 import platform
 import shlex
 import subprocess
@@ -64,13 +65,16 @@ def device_name(device) -> str:
 
 
 def command_line(argv: list[str] | None = None) -> str:
-    """The command as a user re-types it: `python -m ctp` and the `ctp` script go by their
-    names, not by the paths the interpreter saw (a checkout's src/ctp/__main__.py, a virtual
-    environment's bin/ctp); other programs (benchmark scripts) keep their path as given."""
+    """The command as a user re-types it: `python -m ctp` (`torchrun --nproc_per_node=K -m ctp`
+    under K > 1 processes) and the `ctp` script go by their names, not by the paths the
+    interpreter saw (a checkout's src/ctp/__main__.py, a virtual environment's bin/ctp); other
+    programs (benchmark scripts) keep their path as given."""
     argv = list(sys.argv if argv is None else argv)
     program = Path(argv[0]) if argv else Path()
     if program.name == "__main__.py" and program.parent.name == "ctp":
-        argv[:1] = ["python", "-m", "ctp"]
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        launcher = ["python"] if world == 1 else ["torchrun", f"--nproc_per_node={world}"]
+        argv[:1] = [*launcher, "-m", "ctp"]
     elif program.name == "ctp":
         argv[0] = "ctp"
     return " ".join(shlex.quote(a) for a in argv)

@@ -95,14 +95,15 @@ def run_stage(
             done = step + 1
             for name, value in metrics.items():
                 window.setdefault(name, []).append(value)
-            if log is not None and (done % log_every == 0 or done == end or out_of_time):
-                seconds = round(time.monotonic() - began, 3)  # since this call began
-                means = {name: sum(values) / len(values) for name, values in window.items()}
-                line = {"stage": stage.name, "step": done, **means, "seconds": seconds}
-                log.write(json.dumps(line) + "\n")
-                log.flush()
-                bar.set_postfix(loss=f"{means.get('loss', next(iter(means.values()))):.4g}")
-                window.clear()
+            if done % log_every == 0 or done == end or out_of_time:
+                if log is not None:
+                    seconds = round(time.monotonic() - began, 3)  # since this call began
+                    means = {name: sum(values) / len(values) for name, values in window.items()}
+                    line = {"stage": stage.name, "step": done, **means, "seconds": seconds}
+                    log.write(json.dumps(line) + "\n")
+                    log.flush()
+                    bar.set_postfix(loss=f"{means.get('loss', next(iter(means.values()))):.4g}")
+                window.clear()  # on every rank, so the ranks that write nothing keep nothing
             bar.update(1)
             if out_of_time:
                 break

@@ -56,9 +56,10 @@ def _reuse(source: Path, run_dir: Path, retrained: str) -> None:
     and normalisers; no stage reads the inverse dynamics' or the student's weights)."""
     import shutil
 
+    from ctp.models import STAGES
+
     run_dir.mkdir(parents=True, exist_ok=True)
-    kept = ("teacher", "student", "inverse_dynamics", "critic")
-    for name in ["normalizers.json"] + [f"{k}.safetensors" for k in kept if k != retrained]:
+    for name in ["normalizers.json"] + [f"{k}.safetensors" for k in STAGES if k != retrained]:
         if not (run_dir / name).is_file():
             shutil.copy(source / name, run_dir / name)
 
@@ -170,8 +171,9 @@ def main() -> None:
     run_dir = CHECKPOINTS / name
     if student_steps is not None:
         source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps, *id_options)
-        kept = ("teacher", "inverse_dynamics", "critic")
-        if not all((source / f"{k}.safetensors").is_file() for k in kept):
+        from ctp.models import STAGES
+
+        if not all((source / f"{k}.safetensors").is_file() for k in STAGES if k != "student"):
             parser.error(f"{source} is not trained: run without --student-steps first")
         _reuse(source, run_dir, retrained="student")
     elif id_steps is not None:

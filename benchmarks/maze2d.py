@@ -54,10 +54,10 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
 # A run with a longer teacher, and maybe another inverse dynamics (maze2d_scale.py):
-# -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>][-idseed<Z>][-student<N>]
+# -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>][-idseed<Z>][-student<N>][-absorbing]
 ID_SUFFIX = (
     r"(?:-id(\d+))?(?:-rel(\d+))?(?:-tgt(\d+))?(?:-idnoise(\d+(?:\.\d+)?))?(?:-idseed(\d+))?"
-    r"(?:-student(\d+))?"
+    r"(?:-student(\d+))?(?:-(absorbing))?"
 )
 TEACHER_SUFFIX = re.compile(r"-teacher(\d+)" + ID_SUFFIX + "$")
 # Training data of a set of checkpoints -> (run-name suffix, label, DataConfig fields); `paths`
@@ -128,6 +128,8 @@ def _label(name: str) -> str:
         label += f", inverse-dynamics training seed {longer[6]}"
     if longer[7]:
         label += f", student {int(longer[7]):,} steps"
+    if longer[8]:
+        label += ", critic on returns with an absorbing end"
     return label
 
 
@@ -266,10 +268,10 @@ def _cell(by: dict, key: tuple, score: str = "normalized_score") -> str:
     return _fmt(by[key][score]) + f" (n={by[key]['episodes']})"
 
 
-def _budgets(name: str) -> tuple[int, int, int, int, float, int, int]:
+def _budgets(name: str) -> tuple[int, int, int, int, float, int, int, int]:
     """(teacher steps, inverse-dynamics steps, relative dims, target dims, noise, inverse-dynamics
-    seed, student steps; 0 where not given) of a run with a longer teacher: a total order of
-    such runs."""
+    seed, student steps, absorbing end 0/1; 0 where not given) of a run with a longer teacher:
+    a total order of such runs."""
     m = TEACHER_SUFFIX.search(name)
     return (
         int(m[1]),
@@ -279,6 +281,7 @@ def _budgets(name: str) -> tuple[int, int, int, int, float, int, int]:
         float(m[5] or 0),
         int(m[6] or 0),
         int(m[7] or 0),
+        int(bool(m[8])),
     )
 
 

@@ -10,6 +10,8 @@ quality grows with the teacher's budget. Resumable like `ctp train`: re-run the 
         --inverse-dynamics-steps 20000 --inverse-dynamics-relative 2
     python benchmarks/maze2d_scale.py --maze umaze --teacher-steps 10000 \
         --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.02 --student-steps 5000
+    python benchmarks/maze2d_scale.py --maze large --teacher-steps 10000 \
+        --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.05 --absorbing-end
 """
 
 from __future__ import annotations
@@ -31,10 +33,12 @@ def scaled_name(
     target_dims: int = 0,
     id_seed: int | None = None,
     student_steps: int | None = None,
+    absorbing_end: bool = False,
 ) -> str:
     """The run folder of `paths` with a teacher of `teacher_steps` steps (and an inverse
     dynamics of `id_steps` steps, on `relative` position dims, trained with `noise` and seed
-    `id_seed`, and a student of `student_steps` steps, when given)."""
+    `id_seed`, a student of `student_steps` steps, and a critic fitted to returns with an
+    absorbing end, when given)."""
     name = f"{run_name(env_id, paths)}-teacher{teacher_steps}"
     if id_steps is not None:
         name += f"-id{id_steps}"
@@ -48,6 +52,8 @@ def scaled_name(
         name += f"-idseed{id_seed}"
     if student_steps is not None:
         name += f"-student{student_steps}"
+    if absorbing_end:
+        name += "-absorbing"
     return name
 
 
@@ -126,6 +132,13 @@ def main() -> None:
         " teacher, inverse dynamics and critic are copied from the set the other options name,"
         " which must be trained",
     )
+    parser.add_argument(
+        "--absorbing-end",
+        action="store_true",
+        help="retrain the critic alone on returns with an absorbing end (data.absorbing_end; "
+        "with --inverse-dynamics-steps, not with --student-steps): the other stages are copied "
+        "from the set the other options name, which must be trained",
+    )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--paths", choices=list(RUNS), default=DEFAULT_PATHS)
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
@@ -163,19 +176,27 @@ def main() -> None:
             parser.error("--student-steps must be positive and needs --inverse-dynamics-steps")
         student = replace(cfg.train.student, steps=student_steps)
         cfg = replace(cfg, train=replace(cfg.train, student=student))
+    if args.absorbing_end:
+        if id_steps is None or student_steps is not None:
+            parser.error("--absorbing-end needs --inverse-dynamics-steps, not --student-steps")
+        cfg = replace(cfg, data=replace(cfg.data, absorbing_end=True))
     dataset = args.data_dir / f"{env_id}.hdf5"
     if not dataset.is_file():
         generate_maze2d(env_id, dataset, seed=0, progress=True)
     id_options = (id_steps, relative, noise, target_dims, id_seed)
-    name = scaled_name(env_id, args.paths, args.teacher_steps, *id_options, student_steps)
+    name = scaled_name(
+        env_id, args.paths, args.teacher_steps, *id_options, student_steps, args.absorbing_end
+    )
     run_dir = CHECKPOINTS / name
-    if student_steps is not None:
+    alone = "student" if student_steps is not None else "critic" if args.absorbing_end else None
+    if alone is not None:
         source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps, *id_options)
         from ctp.models import STAGES
 
-        if not all((source / f"{k}.safetensors").is_file() for k in STAGES if k != "student"):
-            parser.error(f"{source} is not trained: run without --student-steps first")
-        _reuse(source, run_dir, retrained="student")
+        if not all((source / f"{k}.safetensors").is_file() for k in STAGES if k != alone):
+            flag = "--student-steps" if alone == "student" else "--absorbing-end"
+            parser.error(f"{source} is not trained: run without {flag} first")
+        _reuse(source, run_dir, retrained=alone)
     elif id_steps is not None:
         source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps)
         if args.teacher_steps == run_config(args.preset, env_id, args.paths).train.teacher.steps:

@@ -74,6 +74,8 @@ class Train:
     """Maze2D: also inpaint each window's last state, to plan to the goal (default: the preset's)."""
     join_timeouts: bool | None = None
     """Maze2D: one joined trajectory, or the per-target episodes cut at timeouts (default: preset's)."""
+    absorbing_end: bool | None = None
+    """Maze2D: the critic's return keeps each episode's last reward after its end (default: preset's)."""
     inverse_dynamics_relative: int | None = None
     """Leading state dims (x, y) the inverse dynamics sees relative to s_k (default: preset's)."""
     inverse_dynamics_target_dims: int | None = None
@@ -209,7 +211,7 @@ def _train(cmd: Train) -> None:
     if cmd.inverse_dynamics_data is not None:
         data = dataclasses.replace(cfg.data, inverse_dynamics_data=cmd.inverse_dynamics_data)
         cfg = dataclasses.replace(cfg, data=data)
-    for field in ("goal_inpainting", "join_timeouts"):
+    for field in ("goal_inpainting", "join_timeouts", "absorbing_end"):
         if getattr(cmd, field) is not None:
             data = dataclasses.replace(cfg.data, **{field: getattr(cmd, field)})
             cfg = dataclasses.replace(cfg, data=data)

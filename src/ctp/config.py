@@ -42,6 +42,8 @@ class DataConfig:
     """Training paths: the episodes, or DV's Maze2D paths ending at each goal arrival."""
     reward_offset: float = 0.0
     """Added to every reward before the critic's return (DV's Maze2D: -1, with gamma 1)."""
+    absorbing_end: bool = False
+    """Critic's return: each Maze2D episode's last state keeps earning its reward after the end."""
     max_path_length: int = 800
     """Longest goal-arrival path kept, in steps (DV's default)."""
     inverse_dynamics_data: Literal["paths", "episodes"] = "paths"
@@ -261,8 +263,18 @@ def check_maze2d_switches(cfg: RunConfig) -> None:
     from ctp.envs.registry import get_task
 
     task = get_task(cfg.env_id)
+    if cfg.data.absorbing_end and cfg.data.gamma >= 1.0:
+        raise CTPError(
+            f"data.absorbing_end needs data.gamma < 1 (got {cfg.data.gamma:g}): the return of "
+            "an absorbing end would be infinite"
+        )
     if task.domain == "maze2d":
         return
+    if cfg.data.absorbing_end:
+        raise CTPError(
+            f"data.absorbing_end is for Maze2D's per-target episodes only, not {task.name} "
+            "(an episode that ends in a terminal state earns nothing after it)"
+        )
     if cfg.data.paths == "goal_arrivals":
         raise CTPError(f"data.paths goal_arrivals is for Maze2D only, not {task.name}")
     if cfg.data.goal_inpainting:

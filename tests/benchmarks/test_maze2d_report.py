@@ -244,6 +244,10 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
         "| - | - | - | - | - | - |" in md
     )
     assert bench._label(f"{chosen}-student5000").endswith("on s_(k+M), student 5,000 steps")
+    assert bench._label(f"{chosen}-absorbing").endswith(
+        "on s_(k+M), critic on returns with an absorbing end"
+    )
+    assert bench._budgets(f"{chosen}-absorbing")[-1] == 1 and bench._budgets(chosen)[-1] == 0
     report = json.loads((bench.RESULTS / "maze2d.json").read_text())
     student_sets = [n for n in report["evaluations"] if "-student" in n]
     assert student_sets == [f"{chosen}-student5000", f"{chosen}-student20000"]

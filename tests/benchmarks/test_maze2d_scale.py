@@ -73,3 +73,26 @@ def test_student_steps_need_a_finished_set_and_the_inverse_dynamics_options(
         capsys.readouterr().err
     )
     assert scale.calls == [] and not (scale.CHECKPOINTS / f"{SOURCE}-student5000").exists()
+
+
+def test_absorbing_end_retrains_the_critic_alone(scale, monkeypatch, capsys):
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, "--absorbing-end")
+    assert f"{SOURCE} is not trained: run without --absorbing-end first" in capsys.readouterr().err
+    _finished_source(scale)
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, "--absorbing-end", "--student-steps", "5000")
+    assert "--absorbing-end needs --inverse-dynamics-steps, not --student-steps" in (
+        capsys.readouterr().err
+    )
+    assert scale.calls == []
+    _main(scale, monkeypatch, "--absorbing-end")
+    run_dir = scale.CHECKPOINTS / f"{SOURCE}-absorbing"
+    copied = {p.name: p.read_text() for p in run_dir.iterdir()}
+    kept = ["normalizers.json", "teacher.safetensors", "student.safetensors"]
+    kept.append("inverse_dynamics.safetensors")
+    assert copied == {name: f"{name} of the source set" for name in kept}
+    ((cfg, (_, trained_dir)),) = scale.calls
+    assert trained_dir == run_dir and cfg.data.absorbing_end
+    preset = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting")
+    assert cfg.train.critic == preset.train.critic and cfg.data.gamma == preset.data.gamma

@@ -105,3 +105,34 @@ def test_rejects_bad_settings():
         JumpWindows(_dataset([3]), horizon=0, stride=1)
     with pytest.raises(ValueError, match="gamma"):
         JumpWindows(_dataset([3]), horizon=2, stride=1, gamma=1.5)
+    with pytest.raises(ValueError, match="absorbing"):
+        JumpWindows(_dataset([3]), horizon=2, stride=1, gamma=1.0, absorbing_end=True)
+
+
+@pytest.mark.parametrize("gamma", [0.5, 0.9, 0.99])
+def test_absorbing_end_is_the_long_padded_sum(gamma):
+    # The closed form gamma^{L-k+1} r_L / (1 - gamma) against the same episodes padded with
+    # their last row's reward for many steps (gamma^pad is below float32's resolution).
+    dataset = _dataset([1, 7, 2, 13], seed=3)
+    windows = JumpWindows(dataset, horizon=3, stride=2, gamma=gamma, absorbing_end=True)
+    pad = int(np.ceil(np.log(1e-12) / np.log(gamma)))
+    want = []
+    for episode in dataset.episodes:
+        rewards = np.concatenate([episode.rewards, np.full(pad, episode.rewards[-1])])
+        for k in range(len(episode)):
+            want.append(sum(gamma**h * float(r) for h, r in enumerate(rewards[k:])))
+    np.testing.assert_allclose(windows.returns, want, rtol=1e-5, atol=1e-4)
+    plain = JumpWindows(dataset, horizon=3, stride=2, gamma=gamma)
+    last = dataset.episodes[0].rewards[-1]  # a one-step episode: R = r + gamma r / (1 - gamma)
+    assert windows.returns[0] == pytest.approx(last / (1 - gamma), rel=1e-5)
+    assert plain.returns[0] == pytest.approx(last, rel=1e-6)
+
+
+def test_absorbing_end_keeps_zero_final_rewards():
+    # An episode that ends outside the goal (last reward 0) earns nothing after its end.
+    dataset = _dataset([6, 4], seed=1)
+    for episode in dataset.episodes:
+        episode.rewards[-1] = 0.0
+    plain = JumpWindows(dataset, horizon=2, stride=1, gamma=0.9)
+    absorbing = JumpWindows(dataset, horizon=2, stride=1, gamma=0.9, absorbing_end=True)
+    np.testing.assert_array_equal(absorbing.returns, plain.returns)

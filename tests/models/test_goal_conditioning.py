@@ -174,3 +174,20 @@ def test_goal_inpainting_is_refused_outside_maze2d(capsys):
 
 def with_goal(cfg):
     return dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, goal_inpainting=True))
+
+
+def test_absorbing_end_is_refused_outside_maze2d_and_with_gamma_one(capsys):
+    from ctp.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "hopper-medium-v2", "--dataset", "x.hdf5", "--out", "run",
+              "--absorbing-end", "True", "--dry-run"])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1
+    assert "absorbing_end is for Maze2D's per-target episodes only, not hopper" in err[0]
+    maze = preset("tiny", "maze2d-umaze-v1")
+    absorbing = dataclasses.replace(maze, data=dataclasses.replace(maze.data, absorbing_end=True))
+    check_maze2d_switches(absorbing)
+    dv = with_paths(absorbing, "goal_arrivals")  # DV's paths: gamma 1
+    with pytest.raises(CTPError, match=r"needs data\.gamma < 1"):
+        check_maze2d_switches(dv)

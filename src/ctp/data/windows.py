@@ -9,7 +9,16 @@ together with a_k, s_{k+M} (the inverse-dynamics pair) and the discounted Monte-
     R_k = sum_{h=0}^{T-1-k} gamma^h (r_{k+h} + b)                 (to the episode's end)
 
 where b is a reward offset (0, or DV's -1 for Maze2D goal-arrival paths, where with gamma 1 it
-makes R_k = -(steps to the goal)).
+makes R_k = -(steps to the goal)). With an absorbing end (`absorbing_end`), the episode's last
+state L is taken to stay put forever, as the padded windows show it, earning its reward again at
+every step past the end:
+
+    R_k += sum_{h > L-k} gamma^h (r_L + b) = gamma^{L-k+1} (r_L + b) / (1 - gamma)   (gamma < 1)
+
+On Maze2D's per-target episodes, which end where the ball reaches its target, this makes an
+episode that ends inside the goal disc worth holding the goal, which the data's controller never
+does (it draws a new target on arrival); without it a plan that sits at the goal is worth no
+more than one that passes through the disc on its way elsewhere (docs/choices.md).
 
 Indices past the episode's last row are clipped to that row, so a window that runs off the end
 repeats the final state (the DiffusionVeteran padding convention). There is one window per
@@ -83,6 +92,7 @@ class JumpWindows:
         episode_last: (N,) int64, flat row of the last step of each transition's episode.
         horizon, stride, gamma: H, M, gamma.
         reward_offset: b, added to every reward before the returns.
+        absorbing_end: add the last state's reward for ever after the end (gamma < 1).
     """
 
     def __init__(
@@ -92,11 +102,14 @@ class JumpWindows:
         stride: int,
         gamma: float = 0.99,
         reward_offset: float = 0.0,
+        absorbing_end: bool = False,
     ) -> None:
         if horizon < 1 or stride < 1:
             raise ValueError(f"horizon and stride must be >= 1, got {horizon} and {stride}")
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+        if absorbing_end and gamma >= 1.0:
+            raise ValueError("an absorbing end needs gamma < 1: its return would be infinite")
         self.horizon = horizon
         self.stride = stride
         self.gamma = gamma
@@ -106,6 +119,10 @@ class JumpWindows:
         self.episode_last = np.repeat(np.cumsum(lengths) - 1, lengths)  # (N,)
         rewards = dataset.concatenated("rewards") + np.float32(reward_offset)
         self.returns = discounted_returns(rewards, self.episode_last, gamma)
+        if absorbing_end:
+            to_end = (self.episode_last - np.arange(len(rewards)) + 1).astype(np.float64)  # L-k+1
+            tail = gamma**to_end * rewards[self.episode_last] / (1.0 - gamma)  # (N,)
+            self.returns = (self.returns + tail).astype(np.float32)
 
     @property
     def num_windows(self) -> int:

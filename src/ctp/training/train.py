@@ -123,7 +123,7 @@ def training_windows(d: DataConfig, dataset: OfflineDataset) -> tuple[JumpWindow
     episodes = dataset
     if d.paths == "goal_arrivals":
         dataset = goal_arrival_paths(dataset, d.max_path_length)
-    windows = JumpWindows(dataset, d.horizon, d.stride, d.gamma, d.reward_offset)
+    windows = JumpWindows(dataset, d.horizon, d.stride, d.gamma, d.reward_offset, d.absorbing_end)
     if d.inverse_dynamics_data == "episodes" and episodes is not dataset:
         return windows, JumpWindows(episodes, d.horizon, d.stride, d.gamma, d.reward_offset)
     return windows, windows

@@ -59,13 +59,16 @@ def scaled_name(
 
 def _reuse(source: Path, run_dir: Path, retrained: str) -> None:
     """Start run_dir from the finished stages of `source` other than `retrained` (same data
-    and normalisers; no stage reads the inverse dynamics' or the student's weights)."""
+    and normalisers; no stage reads the inverse dynamics' or the student's weights). A
+    retrained critic gets its normalisers fitted again: its returns' range may differ (the
+    state and action statistics, fitted on the same data, come out the same)."""
     import shutil
 
     from ctp.models import STAGES
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    for name in ["normalizers.json"] + [f"{k}.safetensors" for k in STAGES if k != retrained]:
+    kept = [] if retrained == "critic" else ["normalizers.json"]
+    for name in kept + [f"{k}.safetensors" for k in STAGES if k != retrained]:
         if not (run_dir / name).is_file():
             shutil.copy(source / name, run_dir / name)
 

@@ -89,9 +89,8 @@ def test_absorbing_end_retrains_the_critic_alone(scale, monkeypatch, capsys):
     _main(scale, monkeypatch, "--absorbing-end")
     run_dir = scale.CHECKPOINTS / f"{SOURCE}-absorbing"
     copied = {p.name: p.read_text() for p in run_dir.iterdir()}
-    kept = ["normalizers.json", "teacher.safetensors", "student.safetensors"]
-    kept.append("inverse_dynamics.safetensors")
-    assert copied == {name: f"{name} of the source set" for name in kept}
+    kept = ["teacher.safetensors", "student.safetensors", "inverse_dynamics.safetensors"]
+    assert copied == {name: f"{name} of the source set" for name in kept}  # normalisers refitted
     ((cfg, (_, trained_dir)),) = scale.calls
     assert trained_dir == run_dir and cfg.data.absorbing_end
     preset = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting")

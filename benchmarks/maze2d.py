@@ -349,6 +349,7 @@ def write_report() -> None:
             {
                 "evaluations": all_results,
                 "reruns": {n: rows for n in all_results if (rows := _reruns(n))},
+                "candidates": {n: rows for n in all_results if (rows := _candidate_runs(n))},
                 "latency": races,
             },
             indent=2,
@@ -411,6 +412,7 @@ def write_report() -> None:
         "`maze2d-plans.md` checks the plans of these checkpoints against the maze's walls without",
         "a rollout, for every sampler setting.",
     ]
+    lines += _candidates_table(all_results)
     lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
     lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]
@@ -420,12 +422,13 @@ def write_report() -> None:
     ]
     commands = []
     for name, results in all_results.items():
-        for r in [*results, *_timing_runs(name), *_reruns(name)]:
+        for r in [*results, *_timing_runs(name), *_reruns(name), *_candidate_runs(name)]:
             latched = (
                 _fmt(r["normalized_score_latched"]) if "normalized_score_latched" in r else "-"
             )
+            fewer = f", N = {r['candidates']}" if r.get("candidates", 50) != 50 else ""
             lines.append(
-                f"| {_label(name)} | {r['sampler']} | {r['steps']} | {r['nfe_per_decision']} | "
+                f"| {_label(name)} | {r['sampler']}{fewer} | {r['steps']} | {r['nfe_per_decision']} | "
                 f"{r.get('precision', 'fp32')} | "
                 f"{r['episodes']} | {_seeds(r)} | {_fmt(r['normalized_score'])} | {latched} | "
                 f"{r['success_rate']:.2f} | {_arrival(r)} | "
@@ -434,7 +437,7 @@ def write_report() -> None:
                 f"{r['date'][:10]} |"
             )
             commands.append(
-                f"- {_label(name)}, {r['sampler']} {r['steps']}, {r.get('precision', 'fp32')}, "
+                f"- {_label(name)}, {r['sampler']} {r['steps']}{fewer}, {r.get('precision', 'fp32')}, "
                 f"seeds {_seeds(r)}: `{r['command']}`"
             )
     lines += [
@@ -651,6 +654,58 @@ def _reruns(name: str, evaluation: str = "*", precision: str | None = None) -> l
         if precision is None or precision == ("bf16" if m[2] else "fp32"):
             found.append(((PLAN.index(m[1]), bool(m[2]), int(m[3] or 0)), path))
     return [json.loads(path.read_text()) for _, path in sorted(found)]
+
+
+def _candidate_runs(name: str) -> list[dict]:
+    """Evaluations of `name` with another number of candidates than the planner's 50 (`ctp
+    evaluate --candidates N`: results/maze2d/<run>-<evaluation>-n<N>.json), in PLAN and N order."""
+    pattern = re.compile(re.escape(name) + r"-(ctm-\d+|diffusion-\d+)-n(\d+)\.json")
+    found = []
+    for path in OUT.glob(f"{name}-*-n*.json"):
+        m = pattern.fullmatch(path.name)
+        if m is not None and m[1] in PLAN:
+            found.append(((PLAN.index(m[1]), int(m[2])), path))
+    return [json.loads(path.read_text()) for _, path in sorted(found)]
+
+
+def _paired(a: dict, b: dict) -> str:
+    """a's score minus b's, episode by episode, mean ± s.e., where both ran the same seeds."""
+    if (a.get("seed", 0), a["episodes"]) != (b.get("seed", 0), b["episodes"]):
+        return "other episodes"
+    d = np.asarray(a["episode_scores"]) - np.asarray(b["episode_scores"])
+    return f"{d.mean():+.1f} ± {d.std(ddof=1) / np.sqrt(len(d)):.1f}"
+
+
+def _candidates_table(all_results: dict) -> list[str]:
+    """Every evaluation with another number of candidates, beside the same set and sampler
+    with the planner's own 50 on the same episodes."""
+    rows = []
+    for name, results in all_results.items():
+        for r in _candidate_runs(name):
+            base = next(
+                (x for x in results if (x["sampler"], x["steps"]) == (r["sampler"], r["steps"])),
+                None,
+            )
+            rows.append(
+                f"| {_label(name)} | {r['sampler']} {r['steps']} | {r['candidates']} | "
+                f"{_fmt(r['normalized_score'])} (n={r['episodes']}) | "
+                f"{_paired(r, base) if base else 'not run'} | {r['success_rate']:.2f} | "
+                f"{_arrival(r)} |"
+            )
+    if not rows:
+        return []
+    return [
+        "",
+        "## Fewer candidates",
+        "",
+        "The same checkpoints planning with fewer candidate plans per decision (`ctp evaluate",
+        "--candidates N`; with one the critic has nothing to choose). Paired: the score minus",
+        "the same set's and sampler's with 50 candidates, episode by episode on the same seeds.",
+        "",
+        "| maze | sampler | candidates | normalized score | against 50 candidates, paired | success | first arrival | stays |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
 
 
 def _seeds(r: dict) -> str:

@@ -337,3 +337,31 @@ def test_the_script_evaluates_the_set_trained_as_it_trains_and_names_reseeded_ru
     assert len(evaluated) == 1
     md = (bench.RESULTS / "maze2d.md").read_text()
     assert "| 120.0 ± 2.0 (n=150, seeds 1000-1149) |" in md  # the headline's other-seeds cell
+
+
+def test_fewer_candidates_get_their_own_table_paired_with_fifty(bench):
+    base = "maze2d-large-v1-goal_inpainting"
+    assert "## Fewer candidates" not in _report_without_candidates(bench, base)
+    one = _evaluation("ctm", 1, 130.0, 150, 900.0) | {"candidates": 1}
+    one["episode_scores"] = [100.0 + i % 2 * 60.0 for i in range(150)]  # mean 130, vs 110 each
+    _put(bench, f"{base}-ctm-1-n1", one)
+    other = _evaluation("ctm", 1, 90.0, 30, 900.0) | {"candidates": 10, "seed": 1000}
+    _put(bench, f"{base}-ctm-1-n10", other)
+    _put(bench, f"{base}-ctm-7-n1", _evaluation("ctm", 7, 1.0, 30, 900.0))  # not in PLAN
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    table = md.split("## Fewer candidates")[1].split("## Training")[0]
+    label = "maze2d-large-v1, per-target episodes, goal inpainted at H-1"
+    assert f"| {label} | ctm 1 | 1 | 130.0 ± 2.0 (n=150) | +20.0 ± 2.5 | 0.90 |" in table
+    assert f"| {label} | ctm 1 | 10 | 90.0 ± 2.0 (n=30) | other episodes | 0.90 |" in table
+    assert table.index("| ctm 1 | 1 |") < table.index("| ctm 1 | 10 |")
+    assert "ctm 7" not in table
+    assert f"| {label} | ctm, N = 1 | 1 | 1 |" in md  # every evaluation, with its candidates
+    report = json.loads((bench.RESULTS / "maze2d.json").read_text())
+    assert [r["candidates"] for r in report["candidates"][base]] == [1, 10]
+
+
+def _report_without_candidates(bench, base: str) -> str:
+    _put(bench, f"{base}-ctm-1", _evaluation("ctm", 1, 110.0, 150, 900.0))
+    bench.write_report()
+    return (bench.RESULTS / "maze2d.md").read_text()

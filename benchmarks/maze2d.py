@@ -658,13 +658,14 @@ def _reruns(name: str, evaluation: str = "*", precision: str | None = None) -> l
 
 def _candidate_runs(name: str) -> list[dict]:
     """Evaluations of `name` with another number of candidates than the planner's 50 (`ctp
-    evaluate --candidates N`: results/maze2d/<run>-<evaluation>-n<N>.json), in PLAN and N order."""
-    pattern = re.compile(re.escape(name) + r"-(ctm-\d+|diffusion-\d+)-n(\d+)\.json")
+    evaluate --candidates N`: results/maze2d/<run>-<evaluation>-n<N>[-seed<S>].json), in PLAN,
+    N and seed order."""
+    pattern = re.compile(re.escape(name) + r"-(ctm-\d+|diffusion-\d+)-n(\d+)(?:-seed(\d+))?\.json")
     found = []
     for path in OUT.glob(f"{name}-*-n*.json"):
         m = pattern.fullmatch(path.name)
         if m is not None and m[1] in PLAN:
-            found.append(((PLAN.index(m[1]), int(m[2])), path))
+            found.append(((PLAN.index(m[1]), int(m[2]), int(m[3] or 0)), path))
     return [json.loads(path.read_text()) for _, path in sorted(found)]
 
 
@@ -678,17 +679,20 @@ def _paired(a: dict, b: dict) -> str:
 
 def _candidates_table(all_results: dict) -> list[str]:
     """Every evaluation with another number of candidates, beside the same set and sampler
-    with the planner's own 50 on the same episodes."""
+    with the planner's own 50 on the same start seeds (the first evaluation, or a re-run)."""
     rows = []
     for name, results in all_results.items():
         for r in _candidate_runs(name):
-            base = next(
-                (x for x in results if (x["sampler"], x["steps"]) == (r["sampler"], r["steps"])),
-                None,
-            )
+            same = [
+                x
+                for x in [*results, *_reruns(name, precision="fp32")]
+                if (x["sampler"], x["steps"]) == (r["sampler"], r["steps"])
+            ]
+            seeds = [x for x in same if x.get("seed", 0) == r.get("seed", 0)]
+            base = (seeds or same or [None])[0]
             rows.append(
                 f"| {_label(name)} | {r['sampler']} {r['steps']} | {r['candidates']} | "
-                f"{_fmt(r['normalized_score'])} (n={r['episodes']}) | "
+                f"{_seeds(r)} | {_fmt(r['normalized_score'])} (n={r['episodes']}) | "
                 f"{_paired(r, base) if base else 'not run'} | {r['success_rate']:.2f} | "
                 f"{_arrival(r)} |"
             )
@@ -702,8 +706,8 @@ def _candidates_table(all_results: dict) -> list[str]:
         "--candidates N`; with one the critic has nothing to choose). Paired: the score minus",
         "the same set's and sampler's with 50 candidates, episode by episode on the same seeds.",
         "",
-        "| maze | sampler | candidates | normalized score | against 50 candidates, paired | success | first arrival | stays |",
-        "|---|---|---|---|---|---|---|---|",
+        "| maze | sampler | candidates | seeds | normalized score | against 50 candidates, paired | success | first arrival | stays |",
+        "|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
 

@@ -352,13 +352,26 @@ def test_fewer_candidates_get_their_own_table_paired_with_fifty(bench):
     md = (bench.RESULTS / "maze2d.md").read_text()
     table = md.split("## Fewer candidates")[1].split("## Training")[0]
     label = "maze2d-large-v1, per-target episodes, goal inpainted at H-1"
-    assert f"| {label} | ctm 1 | 1 | 130.0 ± 2.0 (n=150) | +20.0 ± 2.5 | 0.90 |" in table
-    assert f"| {label} | ctm 1 | 10 | 90.0 ± 2.0 (n=30) | other episodes | 0.90 |" in table
-    assert table.index("| ctm 1 | 1 |") < table.index("| ctm 1 | 10 |")
+    fresh = _evaluation("ctm", 1, 120.0, 30, 900.0) | {"candidates": 1, "seed": 1000}
+    _put(bench, f"{base}-ctm-1-n1-seed1000", fresh)
+    rerun = _evaluation("ctm", 1, 100.0, 30, 900.0) | {"seed": 1000}
+    _put(bench, f"{base}-ctm-1-seed1000", rerun)
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    table = md.split("## Fewer candidates")[1].split("## Training")[0]
+    assert f"| {label} | ctm 1 | 1 | 0-149 | 130.0 ± 2.0 (n=150) | +20.0 ± 2.5 | 0.90 |" in table
+    assert f"| {label} | ctm 1 | 1 | 1000-1029 | 120.0 ± 2.0 (n=30) | +20.0 ± 0.0 |" in table
+    assert f"| {label} | ctm 1 | 10 | 1000-1029 | 90.0 ± 2.0 (n=30) | -10.0 ± 0.0 |" in table
+    rows = [line for line in table.splitlines() if line.startswith(f"| {label}")]
+    assert [row.split(" | ")[2:4] for row in rows] == [
+        ["1", "0-149"],
+        ["1", "1000-1029"],
+        ["10", "1000-1029"],
+    ]
     assert "ctm 7" not in table
     assert f"| {label} | ctm, N = 1 | 1 | 1 |" in md  # every evaluation, with its candidates
     report = json.loads((bench.RESULTS / "maze2d.json").read_text())
-    assert [r["candidates"] for r in report["candidates"][base]] == [1, 10]
+    assert [r["candidates"] for r in report["candidates"][base]] == [1, 1, 10]
 
 
 def _report_without_candidates(bench, base: str) -> str:

@@ -498,19 +498,34 @@ def _retrained(all_results: dict, name: str, suffix: str, what: str) -> str:
     return "; ".join(cell for _, cell in sorted(cells)) or "not run"
 
 
+def _one_candidate(name: str) -> str:
+    """CTP 1 step of `name` with one candidate per decision (no critic choice), per seed set."""
+    runs = [
+        r
+        for r in _candidate_runs(name)
+        if (r["sampler"], r["steps"], r["candidates"]) == ("ctm", 1, 1)
+    ]
+    return (
+        "; ".join(
+            f"{_fmt(r['normalized_score'])} (n={r['episodes']}, seeds {_seeds(r)})" for r in runs
+        )
+        or "not run"
+    )
+
+
 def _headline(all_results: dict, headline: dict) -> list[str]:
     """One row per maze: its preset set's CTP 1 and 2 steps and diffusion K = 20, CTP 1 step
     re-run on other start seeds, with the inverse dynamics retrained on other seeds and with
     the student distilled for longer, beside the paper's numbers."""
     lines = [
-        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 1 step, student distilled longer (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 1 step, student distilled longer (ours) | CTP 1 step, one candidate (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id in MAZES.values():
         p = PAPER[env_id]
         name = headline.get(env_id)
         if name is None:
-            cells = ["no committed set trains as the preset does today", *["-"] * 6]
+            cells = ["no committed set trains as the preset does today", *["-"] * 7]
         else:
             by = {(r["sampler"], r["steps"]): r for r in all_results.get(name, [])}
             reseeded = "; ".join(
@@ -523,6 +538,7 @@ def _headline(all_results: dict, headline: dict) -> list[str]:
                 reseeded or "not run",
                 _retrained(all_results, name, "idseed", "seed {:,}"),
                 _retrained(all_results, name, "student", "{:,} student steps"),
+                _one_candidate(name),
                 *(_cell(by, key) for key in [("ctm", 2), ("diffusion", 20)]),
             ]
         lines.append(

@@ -229,6 +229,9 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     _put(bench, f"{chosen}-idseed4-ctm-2", _evaluation("ctm", 2, 1.0, 150, 900.0))  # not CTP-1
     for n, score in ((20_000, 155.0), (5_000, 147.0)):  # the student distilled for longer
         _put(bench, f"{chosen}-student{n}-ctm-1", _evaluation("ctm", 1, score, 150, 900.0))
+    one = _evaluation("ctm", 1, 152.0, 150, 300.0) | {"candidates": 1}
+    _put(bench, f"{chosen}-ctm-1-n1", one)  # one candidate: no critic choice
+    _put(bench, f"{chosen}-ctm-2-n1", _evaluation("ctm", 2, 1.0, 150, 300.0) | {"candidates": 1})
 
     assert bench.preset_sets() == {"maze2d-umaze-v1": chosen}
     bench.write_report()
@@ -237,11 +240,12 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
         f"| maze2d-umaze-v1 | `{chosen}` | 140.0 ± 2.0 (n=150) | 150.0 ± 2.0 (n=30, seeds 200-229); "
         "110.0 ± 2.0 (n=150, seeds 1000-1149) | 60.0 ± 2.0 (n=150, seed 3); 30.0 ± 2.0 (n=150, "
         "seed 12) | 147.0 ± 2.0 (n=150, 5,000 student steps); 155.0 ± 2.0 (n=150, 20,000 "
-        "student steps) | 145.0 ± 2.0 (n=150) | not run | 154.1" in md
+        "student steps) | 152.0 ± 2.0 (n=150, seeds 0-149) | 145.0 ± 2.0 (n=150) | not run | "
+        "154.1" in md
     )
     assert (
         "| maze2d-medium-v1 | no committed set trains as the preset does today "
-        "| - | - | - | - | - | - |" in md
+        "| - | - | - | - | - | - | - |" in md
     )
     assert bench._label(f"{chosen}-student5000").endswith("on s_(k+M), student 5,000 steps")
     assert bench._label(f"{chosen}-absorbing").endswith(

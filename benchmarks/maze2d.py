@@ -627,6 +627,18 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
                 f"- {_label(name)}: CTP-1 on seeds {_seeds(r)} {again:.1f} (n={r['episodes']}) vs "
                 f"paper Diffuser {diffuser}: {_verdict(again >= diffuser, diffuser - again)}"
             )
+        ones = [
+            r
+            for r in _candidate_runs(name)
+            if (r["sampler"], r["steps"], r["candidates"]) == ("ctm", 1, 1)
+        ]
+        for r in ones:
+            one = r["normalized_score"]["mean"]
+            out.append(
+                f"- {_label(name)}: CTP-1 with one candidate on seeds {_seeds(r)} {one:.1f} "
+                f"(n={r['episodes']}) vs paper Diffuser {diffuser}: "
+                f"{_verdict(one >= diffuser, diffuser - one)}"
+            )
         if ("diffusion", 20) in by:
             d20 = by[("diffusion", 20)]
             n, d20_mean = d20["episodes"], d20["normalized_score"]["mean"]
@@ -636,6 +648,14 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
                 f"the same {n} episodes CTP-1 scores {same:.1f}: "
                 f"{_verdict(same >= d20_mean, d20_mean - same)}"
             )
+            for r in ones:
+                if r.get("seed", 0) == d20.get("seed", 0) and r["episodes"] >= n:
+                    one_same = float(np.mean(r["episode_scores"][:n]))
+                    out.append(
+                        f"- {_label(name)}: CTP-1 with one candidate on the same {n} episodes "
+                        f"{one_same:.1f} vs our diffusion-20 {d20_mean:.1f}: "
+                        f"{_verdict(one_same >= d20_mean, d20_mean - one_same)}"
+                    )
         else:
             out.append(
                 f"- {_label(name)}: CTP-1 vs our diffusion-20: not measured (diffusion-20 not run)"

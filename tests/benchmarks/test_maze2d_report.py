@@ -373,6 +373,11 @@ def test_fewer_candidates_get_their_own_table_paired_with_fifty(bench):
         ["10", "1000-1029"],
     ]
     assert "ctm 7" not in table
+    assert (
+        f"- {label}: CTP-1 with one candidate on seeds 0-149 130.0 (n=150) vs paper Diffuser "
+        "123.0: met" in md
+    )
+    assert f"- {label}: CTP-1 with one candidate on seeds 1000-1029 120.0 (n=30) vs" in md
     assert f"| {label} | ctm, N = 1 | 1 | 1 |" in md  # every evaluation, with its candidates
     report = json.loads((bench.RESULTS / "maze2d.json").read_text())
     assert [r["candidates"] for r in report["candidates"][base]] == [1, 1, 10]

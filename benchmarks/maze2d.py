@@ -498,25 +498,28 @@ def _retrained(all_results: dict, name: str, suffix: str, what: str) -> str:
     return "; ".join(cell for _, cell in sorted(cells)) or "not run"
 
 
-def _one_candidate(name: str) -> str:
+def _one_candidate_runs(name: str) -> list[dict]:
     """CTP 1 step of `name` with one candidate per decision (no critic choice), per seed set."""
-    runs = [
+    return [
         r
         for r in _candidate_runs(name)
         if (r["sampler"], r["steps"], r["candidates"]) == ("ctm", 1, 1)
     ]
-    return (
-        "; ".join(
-            f"{_fmt(r['normalized_score'])} (n={r['episodes']}, seeds {_seeds(r)})" for r in runs
-        )
-        or "not run"
-    )
+
+
+def _one_candidate(name: str) -> str:
+    """The headline cell of `_one_candidate_runs`."""
+    cells = [
+        f"{_fmt(r['normalized_score'])} (n={r['episodes']}, seeds {_seeds(r)})"
+        for r in _one_candidate_runs(name)
+    ]
+    return "; ".join(cells) or "not run"
 
 
 def _headline(all_results: dict, headline: dict) -> list[str]:
     """One row per maze: its preset set's CTP 1 and 2 steps and diffusion K = 20, CTP 1 step
-    re-run on other start seeds, with the inverse dynamics retrained on other seeds and with
-    the student distilled for longer, beside the paper's numbers."""
+    re-run on other start seeds, with the inverse dynamics retrained on other seeds, with the
+    student distilled for longer and with one candidate, beside the paper's numbers."""
     lines = [
         "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 1 step, student distilled longer (ours) | CTP 1 step, one candidate (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
@@ -627,11 +630,7 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
                 f"- {_label(name)}: CTP-1 on seeds {_seeds(r)} {again:.1f} (n={r['episodes']}) vs "
                 f"paper Diffuser {diffuser}: {_verdict(again >= diffuser, diffuser - again)}"
             )
-        ones = [
-            r
-            for r in _candidate_runs(name)
-            if (r["sampler"], r["steps"], r["candidates"]) == ("ctm", 1, 1)
-        ]
+        ones = _one_candidate_runs(name)
         for r in ones:
             one = r["normalized_score"]["mean"]
             out.append(

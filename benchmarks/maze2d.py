@@ -146,6 +146,21 @@ def _episodes(name: str, args) -> int:
     return args.episodes
 
 
+def checked_maze_runs(parser, args, checkpoints: Path) -> str:
+    """The env id of `--maze` for a script that measures `--runs` of one maze, after refusing
+    (parser.error) a missing maze, a run of another maze or a run folder that is not trained."""
+    if args.maze is None:
+        parser.error("--maze is required unless --report-only")
+    env_id = MAZES[args.maze]
+    bad = [r for r in args.runs if not r.startswith(env_id)]
+    if bad:
+        parser.error(f"run {bad[0]} is not a {env_id} run")
+    missing = [r for r in args.runs if not (checkpoints / r / "config.json").is_file()]
+    if missing:
+        parser.error(f"{checkpoints / missing[0]} is not a trained run folder")
+    return env_id
+
+
 def _write(path: Path, text: str) -> None:
     """Write through a temporary file, so that a reader (another benchmark process) never sees
     half a file."""

@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from maze2d import CHECKPOINTS, MAZES, RESULTS, _write
+from maze2d import CHECKPOINTS, MAZES, RESULTS, _write, checked_maze_runs
 
 OUT = RESULTS / "maze2d-hold"
 REPORT = RESULTS / "maze2d-hold.md"
@@ -124,15 +124,7 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
     if not args.report_only:
-        if args.maze is None:
-            parser.error("--maze is required unless --report-only")
-        env_id = MAZES[args.maze]
-        bad = [r for r in args.runs if not r.startswith(env_id)]
-        if bad:
-            parser.error(f"run {bad[0]} is not a {env_id} run")
-        missing = [r for r in args.runs if not (CHECKPOINTS / r / "config.json").is_file()]
-        if missing:
-            parser.error(f"{CHECKPOINTS / missing[0]} is not a trained run folder")
+        env_id = checked_maze_runs(parser, args, CHECKPOINTS)
         if args.starts < 2 or args.steps < 1:
             parser.error("--starts must be at least 2 (for a standard error), --steps positive")
         result = measure(env_id, args.runs, args.starts, args.steps)

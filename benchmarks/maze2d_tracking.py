@@ -17,7 +17,7 @@ import argparse
 import json
 from pathlib import Path
 
-from maze2d import CHECKPOINTS, MAZES, RESULTS, _write
+from maze2d import CHECKPOINTS, MAZES, RESULTS, _write, checked_maze_runs
 
 OUT = RESULTS / "maze2d-tracking"
 REPORT = RESULTS / "maze2d-tracking.md"
@@ -113,12 +113,7 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
     if not args.report_only:
-        if args.maze is None:
-            parser.error("--maze is required unless --report-only")
-        env_id = MAZES[args.maze]
-        bad = [r for r in args.runs if not r.startswith(env_id)]
-        if bad:
-            parser.error(f"run {bad[0]} is not a {env_id} run")
+        env_id = checked_maze_runs(parser, args, CHECKPOINTS)
         if args.starts < 1 or args.steps < 1:
             parser.error("--starts and --steps must be positive")
         result = measure(env_id, args.runs, args.data_dir, args.starts, args.steps)

@@ -214,8 +214,9 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
     """One decision, 1 environment x 50 candidates: CTP (1, 2 steps) vs diffusion (every K),
     timed in interleaved rounds (`race_latencies`), with --latency-threads torch threads (the
     provenance's device names how many); with --latency-bf16 the same again under bf16
-    autocast, in the same run (key "bf16"), and with --latency-compile in fp32 with every
-    denoiser under torch.compile (key "compiled")."""
+    autocast, in the same run (key "bf16"), with --latency-compile in fp32 with every
+    denoiser under torch.compile (key "compiled"), and with --latency-two-threads in fp32 on
+    two torch threads, the issue's "2 CPU cores" (key "two_threads")."""
     from ctp.eval.latency import component_costs, race_latencies
     from ctp.models import load_run
     from ctp.planning.planner import Planner
@@ -228,7 +229,10 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
         # (1, obs_dim); a goal-inpainted run's planner inpaints the maze's goal itself
         obs = _make(env_id).reset(seed=0)[0][None].astype(np.float32)
 
-        def race(amp: bool, compile: bool = False) -> dict:
+        def race(amp: bool, compile: bool = False, num_threads: int | None = None) -> dict:
+            if num_threads is not None:
+                torch.set_num_threads(num_threads)
+
             def planner(sampler: str, steps: int) -> Planner:
                 return Planner(
                     models,
@@ -250,6 +254,7 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
                 c = component_costs(ctp, 1)["c"]
             return {
                 "latency_ms": rows,
+                "threads": torch.get_num_threads(),
                 "c": c,
                 "ratio_20_over_1": rows["diffusion-20"]["median_ms"] / rows["ctm-1"]["median_ms"],
                 "ratio_ceiling": (39 + c) / (1 + c),
@@ -260,7 +265,10 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
             measured["bf16"] = race(amp=True)
         if args.latency_compile:
             measured["compiled"] = race(amp=False, compile=True)
-        return measured | provenance(args.device)
+        provenance_ = provenance(args.device)  # its device names the threads of the first race
+        if args.latency_two_threads:
+            measured["two_threads"] = race(amp=False, num_threads=2)
+        return measured | provenance_
     finally:
         torch.set_num_threads(threads)
 
@@ -275,7 +283,8 @@ def _fmt(score: dict) -> str:
     return f"{score['mean']:.1f} ± {score['stderr']:.1f}"
 
 
-def _cell(by: dict, key: tuple, score: str = "normalized_score") -> str:
+def _cell(by: dict, key, score: str = "normalized_score") -> str:
+    """The score of by[key] with its episode count, or why there is none."""
     if key not in by:
         return "not run"
     if score not in by[key]:
@@ -428,6 +437,7 @@ def write_report() -> None:
         "a rollout, for every sampler setting.",
     ]
     lines += _candidates_table(all_results)
+    lines += _one_candidate_table(all_results)
     lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
     lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]
@@ -531,21 +541,71 @@ def _one_candidate(name: str) -> str:
     return "; ".join(cells) or "not run"
 
 
+def _one_candidate_sweep(name: str) -> dict[str, dict]:
+    """{evaluation: result} of `name` with one candidate on the first start seeds (0-...), for
+    every sampler setting in PLAN that ran so: the one-candidate steps sweep."""
+    return {
+        f"{r['sampler']}-{r['steps']}": r
+        for r in _candidate_runs(name)
+        if r["candidates"] == 1 and r.get("seed", 0) == 0
+    }
+
+
+def _one_candidate_table(all_results: dict) -> list[str]:
+    """Every set with one-candidate evaluations of both samplers: its score at every step
+    count, and CTP 1 step minus diffusion K = 20 paired on the same episodes."""
+    rows = []
+    for name in all_results:
+        sweep = _one_candidate_sweep(name)
+        if not {"ctm", "diffusion"} <= {_split(key)[0] for key in sweep}:
+            continue
+        cells = [
+            f"{_fmt(sweep[key]['normalized_score'])} (n={sweep[key]['episodes']})"
+            if key in sweep
+            else "not run"
+            for key in PLAN
+        ]
+        both = "ctm-1" in sweep and "diffusion-20" in sweep
+        paired = _paired(sweep["ctm-1"], sweep["diffusion-20"]) if both else "not run"
+        rows.append(f"| {_label(name)} | {' | '.join(cells)} | {paired} |")
+    if not rows:
+        return []
+    names = [
+        f"CTP {k} step{'s' * (k > 1)}" if sampler == "ctm" else f"diffusion K={k}"
+        for sampler, k in map(_split, PLAN)
+    ]
+    return [
+        "",
+        "## One candidate per decision, every sampler",
+        "",
+        "The same checkpoints planning one candidate per decision (`ctp evaluate --candidates",
+        "1`, start seeds 0-...), so the critic has nothing to choose and each sampler's plan is",
+        "executed as drawn. The last column is CTP 1 step minus diffusion K = 20, episode by",
+        "episode on the same start seeds.",
+        "",
+        f"| maze | {' | '.join(names)} | CTP 1 step minus diffusion K=20, paired |",
+        "|---|" + "---|" * (len(PLAN) + 1),
+        *rows,
+    ]
+
+
 def _headline(all_results: dict, headline: dict) -> list[str]:
     """One row per maze: its preset set's CTP 1 and 2 steps and diffusion K = 20, CTP 1 step
     re-run on other start seeds, with the inverse dynamics retrained on other seeds, with the
-    student distilled for longer and with one candidate, beside the paper's numbers."""
+    student distilled for longer and with one candidate, diffusion K = 20 with one candidate,
+    beside the paper's numbers."""
     lines = [
-        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 1 step, student distilled longer (ours) | CTP 1 step, one candidate (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | paper CTP | paper Diffuser | paper RACTD |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 1 step, student distilled longer (ours) | CTP 1 step, one candidate (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | diffusion K=20, one candidate (ours) | paper CTP | paper Diffuser | paper RACTD |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id in MAZES.values():
         p = PAPER[env_id]
         name = headline.get(env_id)
         if name is None:
-            cells = ["no committed set trains as the preset does today", *["-"] * 7]
+            cells = ["no committed set trains as the preset does today", *["-"] * 8]
         else:
             by = {(r["sampler"], r["steps"]): r for r in all_results.get(name, [])}
+            sweep = _one_candidate_sweep(name)
             reseeded = "; ".join(
                 f"{_fmt(r['normalized_score'])} (n={r['episodes']}, seeds {_seeds(r)})"
                 for r in _reruns(name, "ctm-1", "fp32")
@@ -558,6 +618,7 @@ def _headline(all_results: dict, headline: dict) -> list[str]:
                 _retrained(all_results, name, "student", "{:,} student steps"),
                 _one_candidate(name),
                 *(_cell(by, key) for key in [("ctm", 2), ("diffusion", 20)]),
+                _cell(sweep, "diffusion-20"),
             ]
         lines.append(
             f"| {env_id} | {' | '.join(cells)} | {p['CTP'][0]} ± {p['CTP'][1]} | "
@@ -674,6 +735,17 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
             out.append(
                 f"- {_label(name)}: CTP-1 vs our diffusion-20: not measured (diffusion-20 not run)"
             )
+        sweep = _one_candidate_sweep(name)
+        if "ctm-1" in sweep and "diffusion-20" in sweep:
+            one, d20 = sweep["ctm-1"], sweep["diffusion-20"]
+            n = min(one["episodes"], d20["episodes"])
+            one_mean = float(np.mean(one["episode_scores"][:n]))
+            d20_mean = float(np.mean(d20["episode_scores"][:n]))
+            out.append(
+                f"- {_label(name)}: with one candidate each, on the same {n} episodes, CTP-1 "
+                f"{one_mean:.1f} vs our diffusion-20 {d20_mean:.1f}: "
+                f"{_verdict(one_mean >= d20_mean, d20_mean - one_mean)}"
+            )
         if name in timed:
             out += _eval_time_targets(name, ctp)
     for name, race in races.items():
@@ -720,11 +792,15 @@ def _candidate_runs(name: str) -> list[dict]:
 
 
 def _paired(a: dict, b: dict) -> str:
-    """a's score minus b's, episode by episode, mean ± s.e., where both ran the same seeds."""
-    if (a.get("seed", 0), a["episodes"]) != (b.get("seed", 0), b["episodes"]):
+    """a's score minus b's, episode by episode, mean ± s.e., where both start from the same
+    seed; over the first n episodes of both when one ran fewer (episode i starts from seed + i),
+    which the cell then names."""
+    if a.get("seed", 0) != b.get("seed", 0):
         return "other episodes"
-    d = np.asarray(a["episode_scores"]) - np.asarray(b["episode_scores"])
-    return f"{d.mean():+.1f} ± {d.std(ddof=1) / np.sqrt(len(d)):.1f}"
+    n = min(a["episodes"], b["episodes"])
+    d = np.asarray(a["episode_scores"][:n]) - np.asarray(b["episode_scores"][:n])
+    first = "" if a["episodes"] == b["episodes"] else f" (first {n})"
+    return f"{d.mean():+.1f} ± {d.std(ddof=1) / np.sqrt(n):.1f}{first}"
 
 
 def _candidates_table(all_results: dict) -> list[str]:
@@ -769,13 +845,15 @@ def _seeds(r: dict) -> str:
 
 
 def _precisions(race: dict) -> list[tuple[str, dict]]:
-    """[(precision, measurements)] of one latency race: fp32, then bf16 autocast and fp32 with
-    torch.compile where measured."""
+    """[(precision, measurements)] of one latency race: fp32, then bf16 autocast, fp32 with
+    torch.compile and fp32 on two threads where measured."""
     out = [("fp32", race)]
     if "bf16" in race:
         out.append(("bf16 autocast", race["bf16"]))
     if "compiled" in race:
         out.append(("fp32, torch.compile", race["compiled"]))
+    if "two_threads" in race:
+        out.append(("fp32, 2 threads", race["two_threads"]))
     return out
 
 
@@ -813,8 +891,8 @@ def _short(name: str) -> str:
 
 def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     """maze2d-score.png: per maze, normalized score against denoising steps for the headline
-    set and each set evaluated at more than one setting (other single points are in the tables
-    only); maze2d-latency.png: decision latency against steps for the headline sets' latency
+    set (with 50 candidates, and dashed with one) and each set evaluated at more than one
+    setting (other single points are in the tables only); maze2d-latency.png: decision latency against steps for the headline sets' latency
     races (every race if none has one). Log x-axis, both samplers on each."""
     import matplotlib
 
@@ -839,6 +917,22 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
                         marker=marker,
                         capsize=2,
                         label=f"{_short(name)}{' (headline)' if name in headline else ''}: {sampler}",
+                    )
+        for name in sorted(n for n in headline if _env(n) == env_id):
+            sweep = _one_candidate_sweep(name).values()
+            for sampler, marker in markers.items():
+                rows = sorted(
+                    (r for r in sweep if r["sampler"] == sampler), key=lambda r: r["steps"]
+                )
+                if rows:
+                    ax.errorbar(
+                        [r["steps"] for r in rows],
+                        [r["normalized_score"]["mean"] for r in rows],
+                        yerr=[r["normalized_score"]["stderr"] for r in rows],
+                        marker=marker,
+                        linestyle="--",
+                        capsize=2,
+                        label=f"{_short(name)} (headline), one candidate: {sampler}",
                     )
         ax.set_title(env_id)
         ax.set_xscale("log")
@@ -907,6 +1001,11 @@ def main() -> None:
         "--latency-compile",
         action="store_true",
         help="also race in fp32 with the denoisers under torch.compile (docs/choices.md)",
+    )
+    parser.add_argument(
+        "--latency-two-threads",
+        action="store_true",
+        help="also race in fp32 on two torch threads (the issue's 2 CPU cores)",
     )
     parser.add_argument("--report-only", action="store_true", help="rewrite the report and stop")
     parser.add_argument("--device", default="cpu")

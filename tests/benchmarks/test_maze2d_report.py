@@ -148,6 +148,9 @@ def test_a_met_latency_target_says_so_and_bf16_and_compiled_races_get_their_own_
     race["compiled"] = {
         k: v for k, v in _race(ctp_ms=14.0, d20_ms=420.0, c=0.2).items() if k in keys
     }
+    race["two_threads"] = {
+        k: v for k, v in _race(ctp_ms=8.0, d20_ms=248.0, c=0.05).items() if k in keys
+    } | {"threads": 2}
     _put(bench, "maze2d-medium-v1-latency", race)
     bench.write_report()
     md = (bench.RESULTS / "maze2d.md").read_text()
@@ -165,6 +168,10 @@ def test_a_met_latency_target_says_so_and_bf16_and_compiled_races_get_their_own_
     assert (
         f"{label}, fp32, torch.compile: latency ratio 30.0x (target >= 30x and >= 90 % of 32.7x: "
         "met); CTP-1 14.0 ms (target <= 15 ms: met)" in md
+    )
+    assert (
+        f"{label}, fp32, 2 threads: latency ratio 31.0x (target >= 30x and >= 90 % of 37.2x: "
+        "missed by 2.5x); CTP-1 8.0 ms (target <= 15 ms: met)" in md
     )
 
 
@@ -232,6 +239,8 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     one = _evaluation("ctm", 1, 152.0, 150, 300.0) | {"candidates": 1}
     _put(bench, f"{chosen}-ctm-1-n1", one)  # one candidate: no critic choice
     _put(bench, f"{chosen}-ctm-2-n1", _evaluation("ctm", 2, 1.0, 150, 300.0) | {"candidates": 1})
+    d20 = _evaluation("diffusion", 20, 133.0, 30, 900.0) | {"candidates": 1}
+    _put(bench, f"{chosen}-diffusion-20-n1", d20)  # the headline's one-candidate baseline
 
     assert bench.preset_sets() == {"maze2d-umaze-v1": chosen}
     bench.write_report()
@@ -241,11 +250,11 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
         "110.0 ± 2.0 (n=150, seeds 1000-1149) | 60.0 ± 2.0 (n=150, seed 3); 30.0 ± 2.0 (n=150, "
         "seed 12) | 147.0 ± 2.0 (n=150, 5,000 student steps); 155.0 ± 2.0 (n=150, 20,000 "
         "student steps) | 152.0 ± 2.0 (n=150, seeds 0-149) | 145.0 ± 2.0 (n=150) | not run | "
-        "154.1" in md
+        "133.0 ± 2.0 (n=30) | 154.1" in md
     )
     assert (
         "| maze2d-medium-v1 | no committed set trains as the preset does today "
-        "| - | - | - | - | - | - | - |" in md
+        "| - | - | - | - | - | - | - | - |" in md
     )
     assert bench._label(f"{chosen}-student5000").endswith("on s_(k+M), student 5,000 steps")
     assert bench._label(f"{chosen}-absorbing").endswith(
@@ -387,3 +396,47 @@ def _report_without_candidates(bench, base: str) -> str:
     _put(bench, f"{base}-ctm-1", _evaluation("ctm", 1, 110.0, 150, 900.0))
     bench.write_report()
     return (bench.RESULTS / "maze2d.md").read_text()
+
+
+def test_one_candidate_sweeps_get_their_table_headline_cell_and_paired_verdict(bench):
+    base = "maze2d-large-v1-goal_inpainting"
+    label = "maze2d-large-v1, per-target episodes, goal inpainted at H-1"
+    assert "## One candidate per decision" not in _report_without_candidates(bench, base)
+    ctp = _evaluation("ctm", 1, 130.0, 150, 300.0) | {"candidates": 1}
+    ctp["episode_scores"] = [100.0 + i % 2 * 60.0 for i in range(150)]  # mean 130
+    _put(bench, f"{base}-ctm-1-n1", ctp)
+    # CTP alone is no sweep: the table needs both samplers
+    bench.write_report()
+    assert "## One candidate per decision" not in (bench.RESULTS / "maze2d.md").read_text()
+    d20 = _evaluation("diffusion", 20, 125.0, 30, 3000.0) | {"candidates": 1}
+    d20["episode_scores"] = [140.0] * 30  # the first 30 CTP episodes average 130: 10 below
+    _put(bench, f"{base}-diffusion-20-n1", d20)
+    d5 = _evaluation("diffusion", 5, 90.0, 150, 900.0) | {"candidates": 1}
+    _put(bench, f"{base}-diffusion-5-n1", d5)
+    other_seeds = _evaluation("diffusion", 1, 1.0, 150, 900.0) | {"candidates": 1, "seed": 1000}
+    _put(bench, f"{base}-diffusion-1-n1-seed1000", other_seeds)  # not the sweep's episodes
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    table = md.split("## One candidate per decision, every sampler")[1].split("## Training")[0]
+    assert (
+        "| maze | CTP 1 step | CTP 2 steps | diffusion K=1 | diffusion K=2 | diffusion K=5 | "
+        "diffusion K=10 | diffusion K=20 | diffusion K=40 | CTP 1 step minus diffusion K=20, "
+        "paired |" in table
+    )
+    assert (
+        f"| {label} | 130.0 ± 2.0 (n=150) | not run | not run | not run | 90.0 ± 2.0 (n=150) | "
+        "not run | 125.0 ± 2.0 (n=30) | not run | -10.0 ± 5.6 (first 30) |" in table
+    )
+    assert (
+        f"- {label}: with one candidate each, on the same 30 episodes, CTP-1 130.0 vs our "
+        "diffusion-20 140.0: missed by 10.0" in md
+    )
+    # the fewer-candidates table pairs diffusion K = 20 with its 50-candidate run, first 30
+    _put(bench, f"{base}-diffusion-20", _evaluation("diffusion", 20, 120.0, 10, 3000.0))
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    fewer = md.split("## Fewer candidates")[1].split("## One candidate")[0]
+    assert (
+        f"| {label} | diffusion 20 | 1 | 0-29 | 125.0 ± 2.0 (n=30) | +20.0 ± 0.0 (first 10) |"
+        in (fewer)
+    )

@@ -107,7 +107,7 @@ def race_latencies(
     return out
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def component_costs(
     planner: Any, E: int, *, warmup: int = 3, repeats: int = 20, seed: int = 0
 ) -> dict[str, Any]:

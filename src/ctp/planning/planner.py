@@ -260,7 +260,7 @@ class Planner:
         ]
         return sigma_max * torch.cat(rows)  # E blocks of (N, H, D) -> (E * N, H, D)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def plan(
         self,
         observations: np.ndarray,
@@ -275,6 +275,9 @@ class Planner:
         seeds: one int per row; when given, row e's candidate noise comes from its own generator
         seeded with seeds[e] (not from the planner's generator), so the row's plan does not
         depend on the other rows of the batch.
+
+        Runs under torch.inference_mode (no autograd bookkeeping per op, about 3 % of a CPU
+        decision): the returned tensors are inference tensors, to read, not to train through.
         """
         start = time.perf_counter()
         m = self.models

@@ -217,7 +217,7 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
     autocast, in the same run (key "bf16"), with --latency-compile in fp32 with every
     denoiser under torch.compile (key "compiled"), and with --latency-two-threads in fp32 on
     two torch threads, the issue's "2 CPU cores" (key "two_threads")."""
-    from ctp.eval.latency import component_costs, race_latencies
+    from ctp.eval.latency import component_costs, race_latencies, round_ratios
     from ctp.models import load_run
     from ctp.planning.planner import Planner
     from ctp.provenance import provenance
@@ -247,7 +247,7 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
             planners = {name: planner(*_split(name)) for name in PLAN}
             # Interleaved rounds: every planner sees the same drift of the host. The warm-up
             # calls also run the compiler when `compile` is on (one shape: it compiles once).
-            rows = race_latencies(planners, obs, warmup=2, repeats=10)
+            rows = race_latencies(planners, obs, warmup=2, repeats=args.latency_rounds)
             ctp = planners["ctm-1"]
             kind = torch.device(args.device).type
             with torch.autocast(kind, dtype=torch.bfloat16, enabled=amp):
@@ -257,6 +257,7 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
                 "threads": torch.get_num_threads(),
                 "c": c,
                 "ratio_20_over_1": rows["diffusion-20"]["median_ms"] / rows["ctm-1"]["median_ms"],
+                "ratio_rounds": round_ratios(rows, "diffusion-20", "ctm-1"),
                 "ratio_ceiling": (39 + c) / (1 + c),
             }
 
@@ -485,7 +486,7 @@ def write_report() -> None:
             lines.append(
                 f"- {_label(name)}, {precision}: CTP-1 {lat['ctm-1']['median_ms']:.1f} ms, "
                 f"diffusion-20 {lat['diffusion-20']['median_ms']:.1f} ms, ratio "
-                f"{r['ratio_20_over_1']:.1f}x (ceiling (39 + c) / (1 + c) = "
+                f"{r['ratio_20_over_1']:.1f}x{_ratio_spread(r)} (ceiling (39 + c) / (1 + c) = "
                 f"{r['ratio_ceiling']:.1f}x with c = {r['c']:.3f}); {race['device']}, commit "
                 f"{race['git_commit'][:7]}, {race['date']}: `{race['command']}`"
             )
@@ -754,7 +755,8 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
             ctp_ms = r["latency_ms"]["ctm-1"]["median_ms"]
             need = max(30.0, 0.9 * ceiling)
             out.append(
-                f"- {_label(name)}, {precision}: latency ratio {ratio:.1f}x (target >= 30x and "
+                f"- {_label(name)}, {precision}: latency ratio {ratio:.1f}x{_ratio_spread(r)} "
+                "(target >= 30x and "
                 f">= 90 % of {ceiling:.1f}x: {_verdict(ratio >= need, need - ratio, 'x')}); "
                 f"CTP-1 {ctp_ms:.1f} ms (target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')})"
             )
@@ -842,6 +844,12 @@ def _seeds(r: dict) -> str:
     """The start seeds of an evaluation's episodes: episode i starts from seed + i."""
     first = r.get("seed", 0)
     return f"{first}-{first + r['episodes'] - 1}"
+
+
+def _ratio_spread(r: dict) -> str:
+    """The quartiles of a race's per-round ratio, where recorded."""
+    q = r.get("ratio_rounds")
+    return "" if q is None else f", rounds' quartiles {q['q25']:.1f}-{q['q75']:.1f}x"
 
 
 def _precisions(race: dict) -> list[tuple[str, dict]]:
@@ -991,6 +999,9 @@ def main() -> None:
     parser.add_argument("--rerun-latency", action="store_true", help="replace a measured race")
     parser.add_argument(
         "--latency-threads", type=int, default=0, help="torch threads for the race (0: as trained)"
+    )
+    parser.add_argument(
+        "--latency-rounds", type=int, default=10, help="interleaved rounds of the race"
     )
     parser.add_argument(
         "--latency-bf16",

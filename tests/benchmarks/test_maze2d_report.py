@@ -150,7 +150,7 @@ def test_a_met_latency_target_says_so_and_bf16_and_compiled_races_get_their_own_
     }
     race["two_threads"] = {
         k: v for k, v in _race(ctp_ms=8.0, d20_ms=248.0, c=0.05).items() if k in keys
-    } | {"threads": 2}
+    } | {"threads": 2, "ratio_rounds": {"q25": 29.0, "median": 31.0, "q75": 33.5}}
     _put(bench, "maze2d-medium-v1-latency", race)
     bench.write_report()
     md = (bench.RESULTS / "maze2d.md").read_text()
@@ -170,9 +170,10 @@ def test_a_met_latency_target_says_so_and_bf16_and_compiled_races_get_their_own_
         "met); CTP-1 14.0 ms (target <= 15 ms: met)" in md
     )
     assert (
-        f"{label}, fp32, 2 threads: latency ratio 31.0x (target >= 30x and >= 90 % of 37.2x: "
-        "missed by 2.5x); CTP-1 8.0 ms (target <= 15 ms: met)" in md
+        f"{label}, fp32, 2 threads: latency ratio 31.0x, rounds' quartiles 29.0-33.5x (target "
+        ">= 30x and >= 90 % of 37.2x: missed by 2.5x); CTP-1 8.0 ms (target <= 15 ms: met)" in md
     )
+    assert f"{label}, fp32, 2 threads: CTP-1 8.0 ms, diffusion-20 248.0 ms, ratio 31.0x, " in md
 
 
 def test_runs_with_a_longer_teacher_get_their_own_rows(bench):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ctp.errors import CTPError
-from ctp.eval.latency import component_costs, measure_latency, race_latencies
+from ctp.eval.latency import component_costs, measure_latency, race_latencies, round_ratios
 from ctp.eval.rollout import goal_states
 
 OBS = np.array([[1.0, 1.0, 0.0, 0.0], [3.0, 1.0, 0.1, -0.1], [3.0, 3.0, 0.0, 0.0]])
@@ -73,10 +73,25 @@ def test_race_latencies_interleaves_the_planners_and_keeps_their_ratio(fake_plan
     assert out["fast"]["repeats"] == 4 and out["slow"]["steps"] == 8 and out["fast"]["interleaved"]
     assert 2.0 <= out["fast"]["median_ms"] < out["slow"]["median_ms"]
     assert out["slow"]["median_ms"] >= 8.0
+    assert len(out["slow"]["round_ms"]) == 4  # one time per round, paired across planners
     with pytest.raises(CTPError, match="repeats"):
         race_latencies(planners, OBS, repeats=0)
     with pytest.raises(CTPError, match="shape"):
         race_latencies(planners, OBS[0])
+    alone = {"fast": measure_latency(planners["fast"], OBS, warmup=0, repeats=2)}
+    with pytest.raises(CTPError, match="interleaved"):  # one planner timed alone: no rounds
+        round_ratios(alone, "fast", "fast")
+
+
+def test_round_ratios_pair_the_planners_round_by_round():
+    race = {
+        "slow": {"round_ms": [10.0, 40.0, 30.0, 20.0, 50.0]},
+        "fast": {"round_ms": [1.0, 2.0, 3.0, 4.0, 5.0]},
+    }
+    # per-round ratios 10, 20, 10, 5, 10: quartiles 10, 10, 10; median of the times would give 10
+    assert round_ratios(race, "slow", "fast") == {"q25": 10.0, "median": 10.0, "q75": 10.0}
+    race["fast"]["round_ms"] = [1.0, 1.0, 2.0, 2.0, 5.0]  # ratios 10, 40, 15, 10, 10
+    assert round_ratios(race, "slow", "fast") == {"q25": 10.0, "median": 10.0, "q75": 15.0}
 
 
 def test_measure_latency_on_a_real_planner(tiny_planner):

@@ -14,7 +14,7 @@ import copy
 from torch import Tensor, nn
 
 from ctp.conditioning import Condition, inpaint, network_input
-from ctp.diffusion.precond import EDMConfig, EDMPrecond, edm_scalings
+from ctp.diffusion.precond import EDMConfig, EDMPrecond, edm_c_noise, edm_scalings
 from ctp.nets.transformer import PlanTransformer
 
 
@@ -37,17 +37,21 @@ class CTMPrecond(nn.Module):
 
     def g(self, x: Tensor, t: Tensor, s: Tensor, cond: Condition | None = None) -> Tensor:
         """g_theta(x_t, t, s): x (B, H, D), t and s (B,) -> (B, H, D)."""
-        x = inpaint(x, cond)
+        return inpaint(self._g(inpaint(x, cond), t, s, cond), cond)
+
+    def _g(self, x: Tensor, t: Tensor, s: Tensor, cond: Condition | None) -> Tensor:
+        """g_theta of an x whose known states are already written in; the output's known
+        states are left as the network gives them (callers write them in)."""
         c_skip, c_out, c_in, c_noise = edm_scalings(t, self.cfg)
-        c_noise_s = edm_scalings(s, self.cfg)[3]
+        c_noise_s = edm_c_noise(s)
         first = None if cond is None else cond.first
         F_x = self.net(network_input(x, c_in[:, None, None], cond), c_noise, c_noise_s, first)
-        g_x = c_skip[:, None, None] * x + c_out[:, None, None] * F_x
-        return inpaint(g_x, cond)
+        return c_skip[:, None, None] * x + c_out[:, None, None] * F_x
 
     def forward(self, x: Tensor, t: Tensor, s: Tensor, cond: Condition | None = None) -> Tensor:
         """G_theta(x_t, t, s): the jump from time t to time s <= t, (B, H, D)."""
         x = inpaint(x, cond)
         ratio = (s / t)[:, None, None]
-        G_x = ratio * x + (1 - ratio) * self.g(x, t, s, cond)
+        # g's known states need no writing in: G's are written in below
+        G_x = ratio * x + (1 - ratio) * self._g(x, t, s, cond)
         return inpaint(G_x, cond)

@@ -55,8 +55,12 @@ def edm_scalings(sigma: Tensor, cfg: EDMConfig) -> tuple[Tensor, Tensor, Tensor,
         c_skip = sd**2 / (sigma**2 + sd**2)
         c_out = sigma * sd / (sigma**2 + sd**2).sqrt()
     c_in = 1 / (sigma**2 + sd**2).sqrt()
-    c_noise = sigma.log() / 4
-    return c_skip, c_out, c_in, c_noise
+    return c_skip, c_out, c_in, edm_c_noise(sigma)
+
+
+def edm_c_noise(sigma: Tensor) -> Tensor:
+    """EDM's noise conditioning c_noise(sigma) = ln(sigma) / 4, the backbone's time input."""
+    return sigma.log() / 4
 
 
 def edm_loss_weight(sigma: Tensor, cfg: EDMConfig) -> Tensor:

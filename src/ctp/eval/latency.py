@@ -104,7 +104,19 @@ def race_latencies(
             "p90_ms": summary["p90"],
             "mean_ms": summary["mean"],
         }
+        if len(planners) > 1:  # round i of every planner ran back to back: ratios pair by round
+            out[name]["round_ms"] = [1000.0 * t for t in seconds[name]]
     return out
+
+
+def round_ratios(race: dict[str, dict[str, Any]], over: str, under: str) -> dict[str, float]:
+    """Quartiles of the per-round ratio race[over] / race[under] of an interleaved race
+    (`race_latencies` with several planners): how far the host's drift moves the ratio."""
+    a, b = race[over].get("round_ms"), race[under].get("round_ms")
+    if a is None or b is None:
+        raise CTPError(f"{over!r} and {under!r} were not timed in interleaved rounds")
+    q25, q50, q75 = np.percentile(np.asarray(a) / np.asarray(b), [25, 50, 75])
+    return {"q25": float(q25), "median": float(q50), "q75": float(q75)}
 
 
 @torch.inference_mode()

@@ -901,8 +901,9 @@ def _short(name: str) -> str:
 def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     """maze2d-score.png: per maze, normalized score against denoising steps for the headline
     set (with 50 candidates, and dashed with one) and each set evaluated at more than one
-    setting (other single points are in the tables only); maze2d-latency.png: decision latency against steps for the headline sets' latency
-    races (every race if none has one). Log x-axis, both samplers on each."""
+    setting (other single points are in the tables only); maze2d-latency.png: decision
+    latency against steps for the headline sets' latency races (every race if none has one).
+    Log x-axis, both samplers on each."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -683,7 +683,8 @@ def _training_table(env_ids: list[str]) -> list[str]:
 
 
 def _verdict(ok: bool, miss: float, unit: str = "") -> str:
-    return "met" if ok else f"missed by {miss:.1f}{unit}"
+    """ "met", or by how much it was missed (two decimals where one would read 0.0)."""
+    return "met" if ok else f"missed by {miss:.{1 if miss >= 0.05 else 2}f}{unit}"
 
 
 def _targets(all_results: dict, races: dict, timed: set) -> list[str]:

@@ -174,6 +174,8 @@ def test_a_met_latency_target_says_so_and_bf16_and_compiled_races_get_their_own_
         ">= 30x and >= 90 % of 37.2x: missed by 2.5x); CTP-1 8.0 ms (target <= 15 ms: met)" in md
     )
     assert f"{label}, fp32, 2 threads: CTP-1 8.0 ms, diffusion-20 248.0 ms, ratio 31.0x, " in md
+    assert bench._verdict(False, 0.03, "x") == "missed by 0.03x"  # not "0.0x"
+    assert bench._verdict(False, 0.06, "x") == "missed by 0.1x"
 
 
 def test_runs_with_a_longer_teacher_get_their_own_rows(bench):

@@ -82,6 +82,24 @@ def test_heun_per_sample_intervals_match_exact_flow():
         assert torch.allclose(x_u[b], exact_flow(x_t[b], t, u, sigma_d), rtol=1e-4)
 
 
+def test_two_heun_steps_leave_half_the_noise_even_with_the_exact_denoiser():
+    # With K = 2 the one Heun interval runs from 80 to 0.002: the trapezoid averages the slope
+    # at 80 (about x / 80) with the one at 0.002 on the nearly clean Euler estimate (about 0),
+    # so x_0 is about x_T / 2. One Euler step (K = 1) gives the posterior mean instead, and 20
+    # steps the data's spread: the diffusion baseline's collapse at K = 2 is the solver's.
+    sigma_d = 0.5
+    x_T = 80.0 * torch.randn(4096, 1, 1, generator=torch.Generator().manual_seed(0))
+    spread = {
+        K: float(
+            heun_sample(ideal_denoiser(sigma_d), x_T, K, sigma_min=0.002, sigma_max=80.0).std()
+        )
+        for K in (1, 2, 20)
+    }
+    assert spread[2] == pytest.approx(float(x_T.std()) / 2, rel=1e-3)
+    assert spread[1] < 0.01
+    assert spread[20] == pytest.approx(sigma_d, rel=0.1)
+
+
 def test_heun_sample_costs_two_k_minus_one_evaluations():
     calls = []
 

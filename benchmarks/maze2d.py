@@ -911,40 +911,31 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     import matplotlib.pyplot as plt
 
     markers = {"ctm": "o", "diffusion": "s"}
+
+    def curves(ax, results, label: str, linestyle: str = "-") -> None:
+        """One score-against-steps curve per sampler of `results`, labelled `label: sampler`."""
+        for sampler, marker in markers.items():
+            rows = sorted((r for r in results if r["sampler"] == sampler), key=lambda r: r["steps"])
+            if rows:
+                ax.errorbar(
+                    [r["steps"] for r in rows],
+                    [r["normalized_score"]["mean"] for r in rows],
+                    yerr=[r["normalized_score"]["stderr"] for r in rows],
+                    marker=marker,
+                    linestyle=linestyle,
+                    capsize=2,
+                    label=f"{label}: {sampler}",
+                )
+
     fig, axes = plt.subplots(1, len(MAZES), figsize=(15, 4.5), sharey=True)
     for ax, env_id in zip(axes, MAZES.values(), strict=True):
         for name, results in all_results.items():
             if _env(name) != env_id or (len(results) < 2 and name not in headline):
                 continue
-            for sampler, marker in markers.items():
-                rows = sorted(
-                    (r for r in results if r["sampler"] == sampler), key=lambda r: r["steps"]
-                )
-                if rows:
-                    ax.errorbar(
-                        [r["steps"] for r in rows],
-                        [r["normalized_score"]["mean"] for r in rows],
-                        yerr=[r["normalized_score"]["stderr"] for r in rows],
-                        marker=marker,
-                        capsize=2,
-                        label=f"{_short(name)}{' (headline)' if name in headline else ''}: {sampler}",
-                    )
+            curves(ax, results, f"{_short(name)}{' (headline)' if name in headline else ''}")
         for name in sorted(n for n in headline if _env(n) == env_id):
             sweep = _one_candidate_sweep(name).values()
-            for sampler, marker in markers.items():
-                rows = sorted(
-                    (r for r in sweep if r["sampler"] == sampler), key=lambda r: r["steps"]
-                )
-                if rows:
-                    ax.errorbar(
-                        [r["steps"] for r in rows],
-                        [r["normalized_score"]["mean"] for r in rows],
-                        yerr=[r["normalized_score"]["stderr"] for r in rows],
-                        marker=marker,
-                        linestyle="--",
-                        capsize=2,
-                        label=f"{_short(name)} (headline), one candidate: {sampler}",
-                    )
+            curves(ax, sweep, f"{_short(name)} (headline), one candidate", "--")
         ax.set_title(env_id)
         ax.set_xscale("log")
         ax.set_xlim(0.8, 50)  # every panel on PLAN's 1 .. 40 steps

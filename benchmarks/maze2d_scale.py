@@ -10,6 +10,9 @@ quality grows with the teacher's budget. Resumable like `ctp train`: re-run the 
         --inverse-dynamics-steps 20000 --inverse-dynamics-relative 2
     python benchmarks/maze2d_scale.py --maze umaze --teacher-steps 10000 \
         --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.02 --student-steps 5000
+    python benchmarks/maze2d_scale.py --maze umaze --teacher-steps 10000 \
+        --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.02 --student-steps 1000 \
+        --student-gan-start -1
     python benchmarks/maze2d_scale.py --maze large --teacher-steps 10000 \
         --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.05 --absorbing-end
 """
@@ -34,11 +37,12 @@ def scaled_name(
     id_seed: int | None = None,
     student_steps: int | None = None,
     absorbing_end: bool = False,
+    student_variant: str = "",
 ) -> str:
     """The run folder of `paths` with a teacher of `teacher_steps` steps (and an inverse
     dynamics of `id_steps` steps, on `relative` position dims, trained with `noise` and seed
     `id_seed`, a student of `student_steps` steps, and a critic fitted to returns with an
-    absorbing end, when given)."""
+    absorbing end, when given; `student_variant` is the suffix of `student_suffix`)."""
     name = f"{run_name(env_id, paths)}-teacher{teacher_steps}"
     if id_steps is not None:
         name += f"-id{id_steps}"
@@ -51,10 +55,23 @@ def scaled_name(
     if id_seed is not None:
         name += f"-idseed{id_seed}"
     if student_steps is not None:
-        name += f"-student{student_steps}"
+        name += f"-student{student_steps}{student_variant}"
     if absorbing_end:
         name += "-absorbing"
     return name
+
+
+def student_suffix(gan_start: int | None, lr: float | None, inner: str | None) -> str:
+    """The run-name suffix of a student distilled with other CTM settings than the preset's:
+    `-nogan` or `-gan<step>`, `-lr<lr>`, `-inner<online|ema>`, in that order ("" for none)."""
+    suffix = ""
+    if gan_start is not None:
+        suffix += "-nogan" if gan_start < 0 else f"-gan{gan_start}"
+    if lr is not None:
+        suffix += f"-lr{lr:g}"
+    if inner is not None:
+        suffix += f"-inner{inner}"
+    return suffix
 
 
 def _reuse(source: Path, run_dir: Path, retrained: str) -> None:
@@ -136,6 +153,20 @@ def main() -> None:
         " which must be trained",
     )
     parser.add_argument(
+        "--student-gan-start",
+        type=int,
+        help="ctm.gan_start_step (with --student-steps): the student step the GAN phase starts "
+        "at; -1 distills with the CTM and DSM losses alone",
+    )
+    parser.add_argument(
+        "--student-lr", type=float, help="the student's learning rate (with --student-steps)"
+    )
+    parser.add_argument(
+        "--student-target-inner",
+        choices=["online", "ema"],
+        help="ctm.target_inner (with --student-steps): the weights of the target's inner jump",
+    )
+    parser.add_argument(
         "--absorbing-end",
         action="store_true",
         help="retrain the critic alone on returns with an absorbing end (data.absorbing_end; "
@@ -178,7 +209,19 @@ def main() -> None:
         if id_steps is None or student_steps < 1:
             parser.error("--student-steps must be positive and needs --inverse-dynamics-steps")
         student = replace(cfg.train.student, steps=student_steps)
-        cfg = replace(cfg, train=replace(cfg.train, student=student))
+        if args.student_lr is not None:
+            if args.student_lr <= 0:
+                parser.error(f"--student-lr {args.student_lr:g} must be positive")
+            student = replace(student, lr=args.student_lr)
+        ctm = cfg.ctm
+        if args.student_gan_start is not None:
+            ctm = replace(ctm, gan_start_step=args.student_gan_start)
+        if args.student_target_inner is not None:
+            ctm = replace(ctm, target_inner=args.student_target_inner)
+        cfg = replace(cfg, ctm=ctm, train=replace(cfg.train, student=student))
+    variant = student_suffix(args.student_gan_start, args.student_lr, args.student_target_inner)
+    if variant and student_steps is None:
+        parser.error("the other --student-* options need --student-steps")
     if args.absorbing_end:
         if id_steps is None or student_steps is not None:
             parser.error("--absorbing-end needs --inverse-dynamics-steps, not --student-steps")
@@ -188,7 +231,13 @@ def main() -> None:
         generate_maze2d(env_id, dataset, seed=0, progress=True)
     id_options = (id_steps, relative, noise, target_dims, id_seed)
     name = scaled_name(
-        env_id, args.paths, args.teacher_steps, *id_options, student_steps, args.absorbing_end
+        env_id,
+        args.paths,
+        args.teacher_steps,
+        *id_options,
+        student_steps,
+        args.absorbing_end,
+        variant,
     )
     run_dir = CHECKPOINTS / name
     alone = "student" if student_steps is not None else "critic" if args.absorbing_end else None

@@ -95,3 +95,27 @@ def test_absorbing_end_retrains_the_critic_alone(scale, monkeypatch, capsys):
     assert trained_dir == run_dir and cfg.data.absorbing_end
     preset = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting")
     assert cfg.train.critic == preset.train.critic and cfg.data.gamma == preset.data.gamma
+
+
+def test_student_variants_change_the_ctm_settings_and_name_the_run(scale, monkeypatch):
+    _finished_source(scale)
+    options = ["--student-steps", "1000", "--student-gan-start", "-1", "--student-lr", "3e-4"]
+    _main(scale, monkeypatch, *options, "--student-target-inner", "ema")
+    ((cfg, (_, trained_dir)),) = scale.calls
+    assert trained_dir == scale.CHECKPOINTS / f"{SOURCE}-student1000-nogan-lr0.0003-innerema"
+    assert (cfg.train.student.steps, cfg.train.student.lr) == (1000, 3e-4)
+    assert (cfg.ctm.gan_start_step, cfg.ctm.target_inner) == (-1, "ema")
+    assert scale.student_suffix(300, None, None) == "-gan300"
+    assert scale.student_suffix(None, None, None) == ""
+
+
+def test_student_variants_need_student_steps(scale, monkeypatch, capsys):
+    _finished_source(scale)
+    with pytest.raises(SystemExit) as err:
+        _main(scale, monkeypatch, "--student-gan-start", "-1")
+    assert err.value.code == 2
+    assert "the other --student-* options need --student-steps" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, "--student-steps", "1000", "--student-lr", "0")
+    assert "--student-lr 0 must be positive" in capsys.readouterr().err
+    assert scale.calls == []

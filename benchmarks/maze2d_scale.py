@@ -61,9 +61,16 @@ def scaled_name(
     return name
 
 
-def student_suffix(gan_start: int | None, lr: float | None, inner: str | None) -> str:
+def student_suffix(
+    gan_start: int | None,
+    lr: float | None,
+    inner: str | None,
+    lambda_dsm: float | None = None,
+    target_ema: float | None = None,
+) -> str:
     """The run-name suffix of a student distilled with other CTM settings than the preset's:
-    `-nogan` or `-gan<step>`, `-lr<lr>`, `-inner<online|ema>`, in that order ("" for none)."""
+    `-nogan` or `-gan<step>`, `-lr<lr>`, `-inner<online|ema>`, `-dsm<lambda>`, `-mu<ema>`, in
+    that order ("" for none)."""
     suffix = ""
     if gan_start is not None:
         suffix += "-nogan" if gan_start < 0 else f"-gan{gan_start}"
@@ -71,6 +78,10 @@ def student_suffix(gan_start: int | None, lr: float | None, inner: str | None) -
         suffix += f"-lr{lr:g}"
     if inner is not None:
         suffix += f"-inner{inner}"
+    if lambda_dsm is not None:
+        suffix += f"-dsm{lambda_dsm:g}"
+    if target_ema is not None:
+        suffix += f"-mu{target_ema:g}"
     return suffix
 
 
@@ -167,6 +178,16 @@ def main() -> None:
         help="ctm.target_inner (with --student-steps): the weights of the target's inner jump",
     )
     parser.add_argument(
+        "--student-lambda-dsm",
+        type=float,
+        help="ctm.lambda_dsm (with --student-steps): the DSM loss's weight (0 leaves it out)",
+    )
+    parser.add_argument(
+        "--student-target-ema",
+        type=float,
+        help="ctm.target_ema (with --student-steps): mu, the CTM target's EMA decay",
+    )
+    parser.add_argument(
         "--absorbing-end",
         action="store_true",
         help="retrain the critic alone on returns with an absorbing end (data.absorbing_end; "
@@ -218,8 +239,23 @@ def main() -> None:
             ctm = replace(ctm, gan_start_step=args.student_gan_start)
         if args.student_target_inner is not None:
             ctm = replace(ctm, target_inner=args.student_target_inner)
+        if args.student_lambda_dsm is not None:
+            if args.student_lambda_dsm < 0:
+                parser.error(f"--student-lambda-dsm {args.student_lambda_dsm:g} must be >= 0")
+            ctm = replace(ctm, lambda_dsm=args.student_lambda_dsm)
+        if args.student_target_ema is not None:
+            try:
+                ctm = replace(ctm, target_ema=args.student_target_ema)
+            except ValueError as err:
+                parser.error(f"--student-target-ema: {err}")
         cfg = replace(cfg, ctm=ctm, train=replace(cfg.train, student=student))
-    variant = student_suffix(args.student_gan_start, args.student_lr, args.student_target_inner)
+    variant = student_suffix(
+        args.student_gan_start,
+        args.student_lr,
+        args.student_target_inner,
+        args.student_lambda_dsm,
+        args.student_target_ema,
+    )
     if variant and student_steps is None:
         parser.error("the other --student-* options need --student-steps")
     if args.absorbing_end:

@@ -106,6 +106,7 @@ def test_student_variants_change_the_ctm_settings_and_name_the_run(scale, monkey
     assert (cfg.train.student.steps, cfg.train.student.lr) == (1000, 3e-4)
     assert (cfg.ctm.gan_start_step, cfg.ctm.target_inner) == (-1, "ema")
     assert scale.student_suffix(300, None, None) == "-gan300"
+    assert scale.student_suffix(None, None, None, 0.1, 0.99) == "-dsm0.1-mu0.99"
     assert scale.student_suffix(None, None, None) == ""
 
 
@@ -118,4 +119,7 @@ def test_student_variants_need_student_steps(scale, monkeypatch, capsys):
     with pytest.raises(SystemExit):
         _main(scale, monkeypatch, "--student-steps", "1000", "--student-lr", "0")
     assert "--student-lr 0 must be positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, "--student-steps", "1000", "--student-target-ema", "1")
+    assert "--student-target-ema: target_ema=1.0 must be in [0, 1)" in capsys.readouterr().err
     assert scale.calls == []

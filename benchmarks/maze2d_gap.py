@@ -14,7 +14,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from maze2d import CHECKPOINTS, MAZES, RESULTS, _split, _write
+from maze2d import CHECKPOINTS, MAZES, RESULTS, _fmt, _paired, _split, _write
+from maze2d import OUT as EVALUATIONS
 
 OUT = RESULTS / "maze2d-gap"
 REPORT = RESULTS / "maze2d-gap.md"
@@ -51,6 +52,33 @@ def measure(name: str, starts: int, candidates: int, reference_steps: int) -> di
     }
 
 
+def source_set(name: str) -> str:
+    """The set whose teacher, inverse dynamics and critic a retrained student's set copied
+    (`<source>-student<N>[variant]`, maze2d_scale.py), or `name` itself."""
+    return name.split("-student")[0]
+
+
+def _one_candidate(name: str, evaluation: str) -> dict | None:
+    path = EVALUATIONS / f"{name}-{evaluation}-n1.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _scores(name: str) -> list[str]:
+    """CTP 1 step with one candidate on seeds 0-..., and it minus the source set's CTP 1 step
+    and diffusion K = 20 (one candidate each, the same episodes)."""
+    ctp = _one_candidate(name, "ctm-1")
+    if ctp is None:
+        return ["not run"] * 3
+    source = source_set(name)
+    own = _one_candidate(source, "ctm-1") if source != name else None
+    diffusion = _one_candidate(source, "diffusion-20")
+    return [
+        f"{_fmt(ctp['normalized_score'])} (n={ctp['episodes']})",
+        _paired(ctp, own) if own is not None else "-",
+        _paired(ctp, diffusion) if diffusion is not None else "not run",
+    ]
+
+
 def write_report() -> None:
     rows = [json.loads(p.read_text()) for p in sorted(OUT.glob("*.json"))]
     env_order = list(MAZES.values())
@@ -63,10 +91,15 @@ def write_report() -> None:
         "Each cell: the RMS difference, in normalised state units, between a setting's plans",
         "and the reference's (the teacher's Heun solve) from the same noise x_T, then the mean",
         "distance between their planned positions in maze units. The inpainted first state and",
-        "goal are left out. Lower is closer to the teacher's ODE.",
+        "goal are left out. Lower is closer to the teacher's ODE. The scores: CTP 1 step with one",
+        "candidate per decision on start seeds 0-149 (`ctp evaluate --candidates 1`), and it",
+        "minus the source set's CTP 1 step and diffusion K = 20 (one candidate each), episode by",
+        "episode; a set with a retrained student (`-student<N>...`, `benchmarks/maze2d_scale.py`)",
+        "shares its source set's teacher, inverse dynamics and critic.",
         "",
-        f"| run | reference | starts x candidates | {head} | commit |",
-        "|---|---|---|" + "---|" * len(SETTINGS) + "---|",
+        f"| run | reference | starts x candidates | {head} | CTP 1 step, one candidate | minus the"
+        " source's CTP 1 step | minus the source's diffusion K=20 | commit |",
+        "|---|---|---|" + "---|" * len(SETTINGS) + "---|---|---|---|",
     ]
     for r in rows:
         cells = [
@@ -74,7 +107,7 @@ def write_report() -> None:
         ]
         lines.append(
             f"| {r['run']} | {r['reference']} | {r['starts']} x {r['candidates']} | "
-            + " | ".join(cells)
+            + " | ".join([*cells, *_scores(r["run"])])
             + f" | {r['git_commit'][:7]} |"
         )
     _write(REPORT, "\n".join(lines) + "\n")

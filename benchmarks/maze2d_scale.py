@@ -67,10 +67,11 @@ def student_suffix(
     inner: str | None,
     lambda_dsm: float | None = None,
     target_ema: float | None = None,
+    adaptive_dsm: bool = False,
 ) -> str:
     """The run-name suffix of a student distilled with other CTM settings than the preset's:
-    `-nogan` or `-gan<step>`, `-lr<lr>`, `-inner<online|ema>`, `-dsm<lambda>`, `-mu<ema>`, in
-    that order ("" for none)."""
+    `-nogan` or `-gan<step>`, `-lr<lr>`, `-inner<online|ema>`, `-dsm<lambda>`, `-mu<ema>`,
+    `-adaptivedsm`, in that order ("" for none)."""
     suffix = ""
     if gan_start is not None:
         suffix += "-nogan" if gan_start < 0 else f"-gan{gan_start}"
@@ -82,6 +83,8 @@ def student_suffix(
         suffix += f"-dsm{lambda_dsm:g}"
     if target_ema is not None:
         suffix += f"-mu{target_ema:g}"
+    if adaptive_dsm:
+        suffix += "-adaptivedsm"
     return suffix
 
 
@@ -188,6 +191,12 @@ def main() -> None:
         help="ctm.target_ema (with --student-steps): mu, the CTM target's EMA decay",
     )
     parser.add_argument(
+        "--student-adaptive-dsm",
+        action="store_true",
+        help="ctm.adaptive_dsm (with --student-steps): lambda_DSM times the ratio of the CTM and "
+        "DSM losses' gradient norms at the last layer (the CTM reference's rule)",
+    )
+    parser.add_argument(
         "--absorbing-end",
         action="store_true",
         help="retrain the critic alone on returns with an absorbing end (data.absorbing_end; "
@@ -248,6 +257,8 @@ def main() -> None:
                 ctm = replace(ctm, target_ema=args.student_target_ema)
             except ValueError as err:
                 parser.error(f"--student-target-ema: {err}")
+        if args.student_adaptive_dsm:
+            ctm = replace(ctm, adaptive_dsm=True)
         cfg = replace(cfg, ctm=ctm, train=replace(cfg.train, student=student))
     variant = student_suffix(
         args.student_gan_start,
@@ -255,6 +266,7 @@ def main() -> None:
         args.student_target_inner,
         args.student_lambda_dsm,
         args.student_target_ema,
+        args.student_adaptive_dsm,
     )
     if variant and student_steps is None:
         parser.error("the other --student-* options need --student-steps")

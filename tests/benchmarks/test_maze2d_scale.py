@@ -106,7 +106,7 @@ def test_student_variants_change_the_ctm_settings_and_name_the_run(scale, monkey
     assert (cfg.train.student.steps, cfg.train.student.lr) == (1000, 3e-4)
     assert (cfg.ctm.gan_start_step, cfg.ctm.target_inner) == (-1, "ema")
     assert scale.student_suffix(300, None, None) == "-gan300"
-    assert scale.student_suffix(None, None, None, 0.1, 0.99) == "-dsm0.1-mu0.99"
+    assert scale.student_suffix(None, None, None, 0.1, 0.99, True) == "-dsm0.1-mu0.99-adaptivedsm"
     assert scale.student_suffix(None, None, None) == ""
 
 

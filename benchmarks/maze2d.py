@@ -54,11 +54,26 @@ PAPER = {  # The CTP paper, Maze2D table (references, never outputs).
 PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
 # A run with a longer teacher, and maybe another inverse dynamics (maze2d_scale.py):
-# -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>][-idseed<Z>][-student<N>][-absorbing]
+# -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>][-idseed<Z>][-student<N>[variant]][-absorbing]
+# where a student's variant is maze2d_scale.student_suffix's: other CTM settings.
+STUDENT_VARIANT = (
+    r"((?:-nogan|-gan\d+)?(?:-lr[\d.e+-]+?)?(?:-inner(?:online|ema))?(?:-dsm[\d.e+-]+?)?"
+    r"(?:-mu[\d.e+-]+?)?(?:-adaptivedsm)?)"
+)
 ID_SUFFIX = (
     r"(?:-id(\d+))?(?:-rel(\d+))?(?:-tgt(\d+))?(?:-idnoise(\d+(?:\.\d+)?))?(?:-idseed(\d+))?"
-    r"(?:-student(\d+))?(?:-(absorbing))?"
+    r"(?:-student(\d+)" + STUDENT_VARIANT + r")?(?:-(absorbing))?"
 )
+# The words of a student variant's tokens in a row label.
+VARIANT_WORDS = {
+    "nogan": "no GAN",
+    "gan": "GAN from step ",
+    "lr": "lr ",
+    "inner": "target inner jump ",
+    "dsm": "lambda_DSM ",
+    "mu": "target EMA ",
+    "adaptivedsm": "adaptive lambda_DSM",
+}
 TEACHER_SUFFIX = re.compile(r"-teacher(\d+)" + ID_SUFFIX + "$")
 # Training data of a set of checkpoints -> (run-name suffix, label, DataConfig fields); `paths`
 # goes through `with_paths`, which also sets what that choice implies. The first is the
@@ -129,8 +144,20 @@ def _label(name: str) -> str:
     if longer[7]:
         label += f", student {int(longer[7]):,} steps"
     if longer[8]:
+        label += f" ({_variant_words(longer[8])})"
+    if longer[9]:
         label += ", critic on returns with an absorbing end"
     return label
+
+
+def _variant_words(variant: str) -> str:
+    """'-dsm0.1-adaptivedsm' -> 'lambda_DSM 0.1, adaptive lambda_DSM'."""
+    words = []
+    for key, value in re.findall(r"-([a-z]+)([\d.e+-]*?)(?=-[a-z]|$)", variant):
+        if key.startswith("inner"):
+            key, value = "inner", key.removeprefix("inner")
+        words.append(VARIANT_WORDS[key] + value)
+    return ", ".join(words)
 
 
 def _split(name: str) -> tuple[str, int]:
@@ -293,10 +320,10 @@ def _cell(by: dict, key, score: str = "normalized_score") -> str:
     return _fmt(by[key][score]) + f" (n={by[key]['episodes']})"
 
 
-def _budgets(name: str) -> tuple[int, int, int, int, float, int, int, int]:
+def _budgets(name: str) -> tuple[int, int, int, int, float, int, int, str, int]:
     """(teacher steps, inverse-dynamics steps, relative dims, target dims, noise, inverse-dynamics
-    seed, student steps, absorbing end 0/1; 0 where not given) of a run with a longer teacher:
-    a total order of such runs."""
+    seed, student steps, student variant, absorbing end 0/1; 0 or "" where not given) of a run
+    with a longer teacher: a total order of such runs."""
     m = TEACHER_SUFFIX.search(name)
     return (
         int(m[1]),
@@ -306,7 +333,8 @@ def _budgets(name: str) -> tuple[int, int, int, int, float, int, int, int]:
         float(m[5] or 0),
         int(m[6] or 0),
         int(m[7] or 0),
-        int(bool(m[8])),
+        m[8] or "",
+        int(bool(m[9])),
     )
 
 
@@ -354,14 +382,45 @@ def collect() -> tuple[dict, dict]:
                 m.group(0) for p in OUT.glob(f"{base}-teacher*") if (m := pattern.match(p.name))
             }
             for name in [base, *sorted(longer, key=_budgets)]:
-                rows = [OUT / f"{name}-{evaluation}.json" for evaluation in PLAN]
-                rows = [json.loads(path.read_text()) for path in rows if path.is_file()]
+                rows = [r for evaluation in PLAN if (r := _evaluation(name, evaluation))]
                 if rows:
                     evaluations[name] = rows
                 race = OUT / f"{name}-latency.json"
                 if race.is_file():
                     races[name] = json.loads(race.read_text())
     return evaluations, races
+
+
+SHARED_STAGES = ["teacher.safetensors", "critic.safetensors", "inverse_dynamics.safetensors"]
+
+
+def teacher_source(name: str) -> str | None:
+    """The set a retrained student's set (`<source>-student<N>...`, maze2d_scale.py) copied its
+    teacher, critic, inverse dynamics and normalisers from, when all four are byte-identical on
+    disk: a diffusion evaluation, which reads no student, is then the same computation on both
+    and the source's stands for it. None otherwise."""
+    if "-student" not in name:
+        return None
+    source = name.split("-student")[0]
+    for file in [*SHARED_STAGES, "normalizers.json"]:
+        mine, theirs = CHECKPOINTS / name / file, CHECKPOINTS / source / file
+        if not (mine.is_file() and theirs.is_file()) or mine.read_bytes() != theirs.read_bytes():
+            return None
+    return source
+
+
+def _evaluation(name: str, evaluation: str, tail: str = "") -> dict | None:
+    """results/maze2d/<name>-<evaluation><tail>.json; for a diffusion evaluation not run on
+    `name`, its teacher source's (`teacher_source`), marked `borrowed_from`."""
+    path = OUT / f"{name}-{evaluation}{tail}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    source = teacher_source(name) if evaluation.startswith("diffusion") else None
+    if source is None or not (OUT / f"{source}-{evaluation}{tail}.json").is_file():
+        return None
+    return json.loads((OUT / f"{source}-{evaluation}{tail}.json").read_text()) | {
+        "borrowed_from": source
+    }
 
 
 def write_report() -> None:
@@ -443,6 +502,13 @@ def write_report() -> None:
     lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]
     lines += [
+        "A row marked \"its teacher source's run\" is a diffusion evaluation of the set whose",
+        "teacher, critic, inverse dynamics and normalisers a retrained student's set copied, byte",
+        "for byte (checked on every report): diffusion planning reads no student, so it is the",
+        "same computation on both sets.",
+        "",
+    ]
+    lines += [
         "| maze | sampler | steps | NFE | precision | episodes | seeds | normalized score | DV accounting | success | first arrival | stays | decision ms (E envs x processes) | wall min | commit | machine | date |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -453,6 +519,8 @@ def write_report() -> None:
                 _fmt(r["normalized_score_latched"]) if "normalized_score_latched" in r else "-"
             )
             fewer = f", N = {r['candidates']}" if r.get("candidates", 50) != 50 else ""
+            if "borrowed_from" in r:
+                fewer += " (its teacher source's run)"
             lines.append(
                 f"| {_label(name)} | {r['sampler']}{fewer} | {r['steps']} | {r['nfe_per_decision']} | "
                 f"{r.get('precision', 'fp32')} | "
@@ -784,14 +852,21 @@ def _reruns(name: str, evaluation: str = "*", precision: str | None = None) -> l
 def _candidate_runs(name: str) -> list[dict]:
     """Evaluations of `name` with another number of candidates than the planner's 50 (`ctp
     evaluate --candidates N`: results/maze2d/<run>-<evaluation>-n<N>[-seed<S>].json), in PLAN,
-    N and seed order."""
-    pattern = re.compile(re.escape(name) + r"-(ctm-\d+|diffusion-\d+)-n(\d+)(?:-seed(\d+))?\.json")
-    found = []
-    for path in OUT.glob(f"{name}-*-n*.json"):
-        m = pattern.fullmatch(path.name)
-        if m is not None and m[1] in PLAN:
-            found.append(((PLAN.index(m[1]), int(m[2]), int(m[3] or 0)), path))
-    return [json.loads(path.read_text()) for _, path in sorted(found)]
+    N and seed order; diffusion ones not run on `name` come from its teacher source
+    (`teacher_source`)."""
+    found = {}
+    for run in [name, teacher_source(name)]:
+        if run is None:
+            continue
+        pattern = re.compile(
+            re.escape(run) + r"-(ctm-\d+|diffusion-\d+)(-n(\d+)(?:-seed(\d+))?)\.json"
+        )
+        for path in OUT.glob(f"{run}-*-n*.json"):
+            m = pattern.fullmatch(path.name)
+            key = (PLAN.index(m[1]), int(m[3]), int(m[4] or 0)) if m and m[1] in PLAN else None
+            if key is not None and key not in found and (run == name or m[1].startswith("diffusion")):
+                found[key] = _evaluation(name, m[1], m[2])
+    return [found[key] for key in sorted(found)]
 
 
 def _paired(a: dict, b: dict) -> str:

@@ -191,10 +191,11 @@ def main() -> None:
         help="ctm.target_ema (with --student-steps): mu, the CTM target's EMA decay",
     )
     parser.add_argument(
-        "--student-adaptive-dsm",
-        action="store_true",
-        help="ctm.adaptive_dsm (with --student-steps): lambda_DSM times the ratio of the CTM and "
-        "DSM losses' gradient norms at the last layer (the CTM reference's rule)",
+        "--student-dsm-weight",
+        choices=["fixed", "adaptive"],
+        help="ctm.adaptive_dsm (with --student-steps): lambda_DSM fixed, or times the ratio of the "
+        "CTM and DSM losses' gradient norms at the last layer (the CTM reference's rule, the "
+        "`cpu` and `paper` presets' default)",
     )
     parser.add_argument(
         "--absorbing-end",
@@ -257,19 +258,16 @@ def main() -> None:
                 ctm = replace(ctm, target_ema=args.student_target_ema)
             except ValueError as err:
                 parser.error(f"--student-target-ema: {err}")
-        if args.student_adaptive_dsm:
-            ctm = replace(ctm, adaptive_dsm=True)
+        if args.student_dsm_weight is not None:
+            ctm = replace(ctm, adaptive_dsm=args.student_dsm_weight == "adaptive")
         cfg = replace(cfg, ctm=ctm, train=replace(cfg.train, student=student))
-    variant = student_suffix(
-        args.student_gan_start,
-        args.student_lr,
-        args.student_target_inner,
-        args.student_lambda_dsm,
-        args.student_target_ema,
-        args.student_adaptive_dsm,
-    )
-    if variant and student_steps is None:
+    options = (args.student_gan_start, args.student_lr, args.student_target_inner)
+    options += (args.student_lambda_dsm, args.student_target_ema, args.student_dsm_weight)
+    if student_steps is None and any(o is not None for o in options):
         parser.error("the other --student-* options need --student-steps")
+    # A retrained student's name says when its DSM weight is adaptive, the preset's default or
+    # not, so that the sets distilled before that default keep their names.
+    variant = "" if student_steps is None else student_suffix(*options[:5], cfg.ctm.adaptive_dsm)
     if args.absorbing_end:
         if id_steps is None or student_steps is not None:
             parser.error("--absorbing-end needs --inverse-dynamics-steps, not --student-steps")

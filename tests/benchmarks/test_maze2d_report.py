@@ -443,3 +443,42 @@ def test_one_candidate_sweeps_get_their_table_headline_cell_and_paired_verdict(b
         f"| {label} | diffusion 20 | 1 | 0-29 | 125.0 ± 2.0 (n=30) | +20.0 ± 0.0 (first 10) |"
         in (fewer)
     )
+
+
+def test_a_retrained_students_set_borrows_diffusion_runs_only_with_byte_identical_stages(bench):
+    source = "maze2d-medium-v1-goal_inpainting-teacher10000-id20000-idnoise0.02"
+    variant = f"{source}-student1000-dsm0.1-adaptivedsm"
+    for name in (source, variant):
+        run_dir = bench.CHECKPOINTS / name
+        run_dir.mkdir(parents=True)
+        for file in [*bench.SHARED_STAGES, "normalizers.json"]:
+            (run_dir / file).write_bytes(b"the same bytes")
+        (run_dir / "student.safetensors").write_bytes(name.encode())
+    assert bench.teacher_source(variant) == source and bench.teacher_source(source) is None
+    assert bench._label(variant).endswith(
+        "student 1,000 steps (lambda_DSM 0.1, adaptive lambda_DSM)"
+    )
+    _put(bench, f"{source}-ctm-1", _evaluation("ctm", 1, 100.0, 150, 900.0))
+    _put(bench, f"{source}-diffusion-20", _evaluation("diffusion", 20, 120.0, 30, 900.0))
+    _put(bench, f"{variant}-ctm-1", _evaluation("ctm", 1, 125.0, 150, 900.0))
+    one = {"candidates": 1}
+    _put(bench, f"{source}-ctm-1-n1", _evaluation("ctm", 1, 101.0, 150, 300.0) | one)
+    _put(bench, f"{source}-diffusion-20-n1", _evaluation("diffusion", 20, 130.0, 150, 900.0) | one)
+    _put(bench, f"{variant}-ctm-1-n1", _evaluation("ctm", 1, 135.0, 150, 300.0) | one)
+    evaluations, _ = bench.collect()
+    borrowed = [r for r in evaluations[variant] if r["sampler"] == "diffusion"]
+    assert [r["borrowed_from"] for r in borrowed] == [source]
+    runs = bench._candidate_runs(variant)
+    assert [(r["sampler"], r["normalized_score"]["mean"]) for r in runs] == [
+        ("ctm", 135.0),
+        ("diffusion", 130.0),
+    ]
+    assert "borrowed_from" not in runs[0] and runs[1]["borrowed_from"] == source
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    assert "| diffusion (its teacher source's run) | 20 |" in md
+    assert "CTP-1 125.0 vs our diffusion-20 120.0 (n=30)" in md
+    # A stage that differs by one byte: nothing is borrowed.
+    (bench.CHECKPOINTS / variant / "critic.safetensors").write_bytes(b"the same bytez")
+    assert bench.teacher_source(variant) is None
+    assert [r["sampler"] for r in bench._candidate_runs(variant)] == ["ctm"]

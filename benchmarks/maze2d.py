@@ -502,7 +502,7 @@ def write_report() -> None:
     lines += _training_table(list(all_results))
     lines += ["", "## Every evaluation", ""]
     lines += [
-        "A row marked \"its teacher source's run\" is a diffusion evaluation of the set whose",
+        'A row marked "its teacher source\'s run" is a diffusion evaluation of the set whose',
         "teacher, critic, inverse dynamics and normalisers a retrained student's set copied, byte",
         "for byte (checked on every report): diffusion planning reads no student, so it is the",
         "same computation on both sets.",
@@ -864,7 +864,11 @@ def _candidate_runs(name: str) -> list[dict]:
         for path in OUT.glob(f"{run}-*-n*.json"):
             m = pattern.fullmatch(path.name)
             key = (PLAN.index(m[1]), int(m[3]), int(m[4] or 0)) if m and m[1] in PLAN else None
-            if key is not None and key not in found and (run == name or m[1].startswith("diffusion")):
+            if (
+                key is not None
+                and key not in found
+                and (run == name or m[1].startswith("diffusion"))
+            ):
                 found[key] = _evaluation(name, m[1], m[2])
     return [found[key] for key in sorted(found)]
 

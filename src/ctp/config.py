@@ -207,7 +207,8 @@ def preset(name: str, env_id: str) -> RunConfig:
         train=TrainConfig(inverse_dynamics_noise=task.inverse_dynamics_noise),
         planner=PlannerConfig(steps=task.inference_steps),
         # lambda_DSM scaled to the CTM loss's gradient norm (the CTM reference's rule): measured
-        # better than a fixed 1.0 at the `cpu` budget (docs/choices.md, "CTM student losses").
+        # better than a fixed 1.0 at the `cpu` budget (docs/choices.md, "CTM student losses at
+        # the `cpu` budget, measured").
         ctm=CTMConfig(adaptive_dsm=True),
     )
     if name == "paper":

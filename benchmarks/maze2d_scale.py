@@ -193,9 +193,9 @@ def main() -> None:
     parser.add_argument(
         "--student-dsm-weight",
         choices=["fixed", "adaptive"],
-        help="ctm.adaptive_dsm (with --student-steps): lambda_DSM fixed, or times the ratio of the "
-        "CTM and DSM losses' gradient norms at the last layer (the CTM reference's rule, the "
-        "`cpu` and `paper` presets' default)",
+        help="ctm.adaptive_dsm (with --student-steps): lambda_DSM fixed (the presets' default), or "
+        "times the ratio of the CTM and DSM losses' gradient norms at the last layer (the CTM "
+        "reference's rule)",
     )
     parser.add_argument(
         "--absorbing-end",
@@ -265,8 +265,8 @@ def main() -> None:
     options += (args.student_lambda_dsm, args.student_target_ema, args.student_dsm_weight)
     if student_steps is None and any(o is not None for o in options):
         parser.error("the other --student-* options need --student-steps")
-    # A retrained student's name says when its DSM weight is adaptive, the preset's default or
-    # not, so that the sets distilled before that default keep their names.
+    # A retrained student's name says when its DSM weight is adaptive, whatever the preset's
+    # default, so that a name always tells the two apart.
     variant = "" if student_steps is None else student_suffix(*options[:5], cfg.ctm.adaptive_dsm)
     if args.absorbing_end:
         if id_steps is None or student_steps is not None:

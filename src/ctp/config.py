@@ -206,10 +206,6 @@ def preset(name: str, env_id: str) -> RunConfig:
         # dynamics, measured"); 0 elsewhere.
         train=TrainConfig(inverse_dynamics_noise=task.inverse_dynamics_noise),
         planner=PlannerConfig(steps=task.inference_steps),
-        # lambda_DSM scaled to the CTM loss's gradient norm (the CTM reference's rule): measured
-        # better than a fixed 1.0 at the `cpu` budget (docs/choices.md, "CTM student losses at
-        # the `cpu` budget, measured").
-        ctm=CTMConfig(adaptive_dsm=True),
     )
     if name == "paper":
         return base
@@ -291,7 +287,7 @@ def _cpu(base: RunConfig) -> RunConfig:
         base,
         model=replace(base.model, d_model=96),
         edm=replace(base.edm, high_noise_fraction=0.5),
-        ctm=replace(base.ctm, num_bins=12, max_heun_steps=11, gan_start_step=700),
+        ctm=replace(CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=700),
         train=replace(
             base.train,
             teacher=StageConfig(steps=10_000, lr=3e-4, batch_size=128),

@@ -41,15 +41,14 @@ def _main(scale, monkeypatch, *options: str) -> None:
 def test_student_steps_retrain_the_student_alone_on_the_finished_set(scale, monkeypatch):
     _finished_source(scale)
     _main(scale, monkeypatch, "--student-steps", "5000")
-    # The preset's DSM weight is adaptive: the name says so (the older sets' is fixed).
-    run_dir = scale.CHECKPOINTS / f"{SOURCE}-student5000-adaptivedsm"
+    run_dir = scale.CHECKPOINTS / f"{SOURCE}-student5000"
     copied = {p.name: p.read_text() for p in run_dir.iterdir()}
     kept = ["normalizers.json", "teacher.safetensors", "inverse_dynamics.safetensors"]
     kept.append("critic.safetensors")
     assert copied == {name: f"{name} of the source set" for name in kept}
     ((cfg, (_, trained_dir)),) = scale.calls
     assert trained_dir == run_dir
-    assert cfg.train.student.steps == 5000 and cfg.ctm.adaptive_dsm
+    assert cfg.train.student.steps == 5000 and not cfg.ctm.adaptive_dsm
     assert cfg.train.inverse_dynamics.steps == 20000 and cfg.train.inverse_dynamics_noise == 0.02
     assert cfg.train.teacher.steps == 10000
     preset_student = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting").train.student
@@ -73,9 +72,7 @@ def test_student_steps_need_a_finished_set_and_the_inverse_dynamics_options(
     assert "--student-steps must be positive and needs --inverse-dynamics-steps" in (
         capsys.readouterr().err
     )
-    assert (
-        scale.calls == [] and not (scale.CHECKPOINTS / f"{SOURCE}-student5000-adaptivedsm").exists()
-    )
+    assert scale.calls == [] and not (scale.CHECKPOINTS / f"{SOURCE}-student5000").exists()
 
 
 def test_absorbing_end_retrains_the_critic_alone(scale, monkeypatch, capsys):
@@ -103,7 +100,8 @@ def test_absorbing_end_retrains_the_critic_alone(scale, monkeypatch, capsys):
 def test_student_variants_change_the_ctm_settings_and_name_the_run(scale, monkeypatch):
     _finished_source(scale)
     options = ["--student-steps", "1000", "--student-gan-start", "-1", "--student-lr", "3e-4"]
-    _main(scale, monkeypatch, *options, "--student-target-inner", "ema")
+    inner = ["--student-target-inner", "ema"]
+    _main(scale, monkeypatch, *options, *inner, "--student-dsm-weight", "adaptive")
     _main(scale, monkeypatch, "--student-steps", "1000", "--student-dsm-weight", "fixed")
     ((cfg, (_, trained_dir)), (fixed, (_, fixed_dir))) = scale.calls
     assert trained_dir == scale.CHECKPOINTS / (
@@ -111,7 +109,7 @@ def test_student_variants_change_the_ctm_settings_and_name_the_run(scale, monkey
     )
     assert fixed_dir == scale.CHECKPOINTS / f"{SOURCE}-student1000" and not fixed.ctm.adaptive_dsm
     assert (cfg.train.student.steps, cfg.train.student.lr) == (1000, 3e-4)
-    assert (cfg.ctm.gan_start_step, cfg.ctm.target_inner) == (-1, "ema")
+    assert (cfg.ctm.gan_start_step, cfg.ctm.target_inner, cfg.ctm.adaptive_dsm) == (-1, "ema", True)
     assert scale.student_suffix(300, None, None) == "-gan300"
     assert scale.student_suffix(None, None, None, 0.1, 0.99, True) == "-dsm0.1-mu0.99-adaptivedsm"
     assert scale.student_suffix(None, None, None) == ""

@@ -33,6 +33,8 @@ beside the first.
 from __future__ import annotations
 
 import argparse
+import functools
+import hashlib
 import json
 import os
 import re
@@ -403,10 +405,24 @@ def teacher_source(name: str) -> str | None:
         return None
     source = name.split("-student")[0]
     for file in [*SHARED_STAGES, "normalizers.json"]:
-        mine, theirs = CHECKPOINTS / name / file, CHECKPOINTS / source / file
-        if not (mine.is_file() and theirs.is_file()) or mine.read_bytes() != theirs.read_bytes():
+        mine = _file_digest(CHECKPOINTS / name / file)
+        if mine is None or mine != _file_digest(CHECKPOINTS / source / file):
             return None
     return source
+
+
+def _file_digest(path: Path) -> bytes | None:
+    """SHA-256 of a file's bytes (None if there is no such file), read once per version of the
+    file: the report asks about the same checkpoint files hundreds of times."""
+    if not path.is_file():
+        return None
+    st = path.stat()
+    return _digest(path, (st.st_ino, st.st_size, st.st_mtime_ns))
+
+
+@functools.cache
+def _digest(path: Path, version: tuple[int, int, int]) -> bytes:
+    return hashlib.sha256(path.read_bytes()).digest()
 
 
 def _evaluation(name: str, evaluation: str, tail: str = "") -> dict | None:

@@ -14,8 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from maze2d import CHECKPOINTS, MAZES, RESULTS, _fmt, _paired, _split, _write
-from maze2d import OUT as EVALUATIONS
+from maze2d import CHECKPOINTS, MAZES, RESULTS, _evaluation, _fmt, _paired, _split, _write
 
 OUT = RESULTS / "maze2d-gap"
 REPORT = RESULTS / "maze2d-gap.md"
@@ -58,20 +57,15 @@ def source_set(name: str) -> str:
     return name.split("-student")[0]
 
 
-def _one_candidate(name: str, evaluation: str) -> dict | None:
-    path = EVALUATIONS / f"{name}-{evaluation}-n1.json"
-    return json.loads(path.read_text()) if path.is_file() else None
-
-
 def _scores(name: str) -> list[str]:
     """CTP 1 step with one candidate on seeds 0-..., and it minus the source set's CTP 1 step
     and diffusion K = 20 (one candidate each, the same episodes)."""
-    ctp = _one_candidate(name, "ctm-1")
+    ctp = _evaluation(name, "ctm-1", "-n1")
     if ctp is None:
         return ["not run"] * 3
     source = source_set(name)
-    own = _one_candidate(source, "ctm-1") if source != name else None
-    diffusion = _one_candidate(source, "diffusion-20")
+    own = _evaluation(source, "ctm-1", "-n1") if source != name else None
+    diffusion = _evaluation(source, "diffusion-20", "-n1")
     return [
         f"{_fmt(ctp['normalized_score'])} (n={ctp['episodes']})",
         _paired(ctp, own) if own is not None else "-",

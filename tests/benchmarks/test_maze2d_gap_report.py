@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import pytest
 
@@ -15,7 +16,9 @@ def gap(tmp_path, monkeypatch, load_benchmark):
     module = load_benchmark("maze2d_gap.py")
     monkeypatch.setattr(module, "OUT", tmp_path / "maze2d-gap")
     monkeypatch.setattr(module, "REPORT", tmp_path / "maze2d-gap.md")
-    monkeypatch.setattr(module, "EVALUATIONS", tmp_path / "maze2d")
+    # The evaluations are read through maze2d.py's own reader, from its OUT.
+    monkeypatch.setattr(sys.modules["maze2d"], "OUT", tmp_path / "maze2d")
+    module.tmp = tmp_path
     (tmp_path / "maze2d-gap").mkdir()
     (tmp_path / "maze2d").mkdir()
     return module
@@ -36,7 +39,7 @@ def _write(gap, run: str, ctm_1: float) -> None:
 def _episodes(gap, run: str, evaluation: str, scores: list[float]) -> None:
     obj = {"episodes": len(scores), "episode_scores": scores, "seed": 0}
     obj["normalized_score"] = {"mean": sum(scores) / len(scores), "stderr": 1.0}
-    (gap.EVALUATIONS / f"{run}-{evaluation}-n1.json").write_text(json.dumps(obj))
+    (gap.tmp / "maze2d" / f"{run}-{evaluation}-n1.json").write_text(json.dumps(obj))
 
 
 def test_the_variant_row_is_paired_with_its_source_sets_ctp_and_diffusion(gap):

@@ -57,7 +57,8 @@ PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
 # A run with a longer teacher, and maybe another inverse dynamics (maze2d_scale.py):
 # -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>][-idseed<Z>][-student<N>[variant]][-absorbing]
-# where a student's variant is maze2d_scale.student_suffix's: other CTM settings.
+# [-critic<C>][-expectile<tau>], where a student's variant is maze2d_scale.student_suffix's: other
+# CTM settings; the last two are maze2d_scale.critic_suffix's (a critic refitted on that set).
 STUDENT_VARIANT = (
     r"((?:-nogan|-gan\d+)?(?:-lr[\d.e+-]+?)?(?:-inner(?:online|ema))?(?:-dsm[\d.e+-]+?)?"
     r"(?:-mu[\d.e+-]+?)?(?:-adaptivedsm)?)"
@@ -65,6 +66,7 @@ STUDENT_VARIANT = (
 ID_SUFFIX = (
     r"(?:-id(\d+))?(?:-rel(\d+))?(?:-tgt(\d+))?(?:-idnoise(\d+(?:\.\d+)?))?(?:-idseed(\d+))?"
     r"(?:-student(\d+)" + STUDENT_VARIANT + r")?(?:-(absorbing))?"
+    r"(?:-critic(\d+))?(?:-expectile(\d+(?:\.\d+)?))?"
 )
 # The words of a student variant's tokens in a row label.
 VARIANT_WORDS = {
@@ -149,6 +151,10 @@ def _label(name: str) -> str:
         label += f" ({_variant_words(longer[8])})"
     if longer[9]:
         label += ", critic on returns with an absorbing end"
+    if longer[10]:
+        label += f", critic {int(longer[10]):,} steps"
+    if longer[11]:
+        label += f", critic expectile {longer[11]}"
     return label
 
 
@@ -322,10 +328,10 @@ def _cell(by: dict, key, score: str = "normalized_score") -> str:
     return _fmt(by[key][score]) + f" (n={by[key]['episodes']})"
 
 
-def _budgets(name: str) -> tuple[int, int, int, int, float, int, int, str, int]:
+def _budgets(name: str) -> tuple[int, int, int, int, float, int, int, str, int, int, float]:
     """(teacher steps, inverse-dynamics steps, relative dims, target dims, noise, inverse-dynamics
-    seed, student steps, student variant, absorbing end 0/1; 0 or "" where not given) of a run
-    with a longer teacher: a total order of such runs."""
+    seed, student steps, student variant, absorbing end 0/1, critic steps, critic expectile; 0 or
+    "" where not given) of a run with a longer teacher: a total order of such runs."""
     m = TEACHER_SUFFIX.search(name)
     return (
         int(m[1]),
@@ -337,6 +343,8 @@ def _budgets(name: str) -> tuple[int, int, int, int, float, int, int, str, int]:
         int(m[7] or 0),
         m[8] or "",
         int(bool(m[9])),
+        int(m[10] or 0),
+        float(m[11] or 0),
     )
 
 

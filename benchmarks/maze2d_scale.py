@@ -15,6 +15,9 @@ quality grows with the teacher's budget. Resumable like `ctp train`: re-run the 
         --student-gan-start -1
     python benchmarks/maze2d_scale.py --maze large --teacher-steps 10000 \
         --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.05 --absorbing-end
+    python benchmarks/maze2d_scale.py --maze large --teacher-steps 10000 \
+        --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.05 --student-steps 1000 \
+        --student-dsm-weight adaptive --critic-expectile 0.9
 """
 
 from __future__ import annotations
@@ -38,11 +41,13 @@ def scaled_name(
     student_steps: int | None = None,
     absorbing_end: bool = False,
     student_variant: str = "",
+    critic_variant: str = "",
 ) -> str:
     """The run folder of `paths` with a teacher of `teacher_steps` steps (and an inverse
     dynamics of `id_steps` steps, on `relative` position dims, trained with `noise` and seed
     `id_seed`, a student of `student_steps` steps, and a critic fitted to returns with an
-    absorbing end, when given; `student_variant` is the suffix of `student_suffix`)."""
+    absorbing end, when given; `student_variant` and `critic_variant` are the suffixes of
+    `student_suffix` and `critic_suffix`)."""
     name = f"{run_name(env_id, paths)}-teacher{teacher_steps}"
     if id_steps is not None:
         name += f"-id{id_steps}"
@@ -58,7 +63,14 @@ def scaled_name(
         name += f"-student{student_steps}{student_variant}"
     if absorbing_end:
         name += "-absorbing"
-    return name
+    return name + critic_variant
+
+
+def critic_suffix(steps: int | None, expectile: float | None) -> str:
+    """The run-name suffix of a critic fitted with other settings than the preset's:
+    `-critic<steps>`, `-expectile<tau>`, in that order ("" for none)."""
+    suffix = "" if steps is None else f"-critic{steps}"
+    return suffix if expectile is None else suffix + f"-expectile{expectile:g}"
 
 
 def student_suffix(
@@ -201,8 +213,19 @@ def main() -> None:
         "--absorbing-end",
         action="store_true",
         help="retrain the critic alone on returns with an absorbing end (data.absorbing_end; "
-        "with --inverse-dynamics-steps, not with --student-steps): the other stages are copied "
-        "from the set the other options name, which must be trained",
+        "with --inverse-dynamics-steps): the other stages are copied from the set the other "
+        "options name (with --student-steps, that student's set), which must be trained",
+    )
+    parser.add_argument(
+        "--critic-steps",
+        type=int,
+        help="retrain the critic alone for this many steps, as --absorbing-end does",
+    )
+    parser.add_argument(
+        "--critic-expectile",
+        type=float,
+        help="train.critic_expectile: retrain the critic alone, as --absorbing-end does, with "
+        "an expectile loss of this tau in (0, 1) (0.5 is the presets' MSE)",
     )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--paths", choices=list(RUNS), default=DEFAULT_PATHS)
@@ -268,10 +291,25 @@ def main() -> None:
     # A retrained student's name says when its DSM weight is adaptive, whatever the preset's
     # default, so that a name always tells the two apart.
     variant = "" if student_steps is None else student_suffix(*options[:5], cfg.ctm.adaptive_dsm)
+    refit_critic = args.absorbing_end or args.critic_steps is not None
+    refit_critic = refit_critic or args.critic_expectile is not None
+    if refit_critic and id_steps is None:
+        parser.error("--absorbing-end and --critic-* need --inverse-dynamics-steps")
     if args.absorbing_end:
-        if id_steps is None or student_steps is not None:
-            parser.error("--absorbing-end needs --inverse-dynamics-steps, not --student-steps")
         cfg = replace(cfg, data=replace(cfg.data, absorbing_end=True))
+    critic = cfg.train.critic
+    if args.critic_steps is not None:
+        if args.critic_steps < 1:
+            parser.error(f"--critic-steps {args.critic_steps} must be positive")
+        critic = replace(critic, steps=args.critic_steps)
+    train_cfg = replace(cfg.train, critic=critic)
+    if args.critic_expectile is not None:
+        try:
+            train_cfg = replace(train_cfg, critic_expectile=args.critic_expectile)
+        except ValueError as err:
+            parser.error(f"--critic-expectile: {err}")
+    cfg = replace(cfg, train=train_cfg)
+    critic_variant = critic_suffix(args.critic_steps, args.critic_expectile)
     dataset = args.data_dir / f"{env_id}.hdf5"
     if not dataset.is_file():
         generate_maze2d(env_id, dataset, seed=0, progress=True)
@@ -284,15 +322,20 @@ def main() -> None:
         student_steps,
         args.absorbing_end,
         variant,
+        critic_variant,
     )
     run_dir = CHECKPOINTS / name
-    alone = "student" if student_steps is not None else "critic" if args.absorbing_end else None
+    alone = "critic" if refit_critic else "student" if student_steps is not None else None
     if alone is not None:
-        source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps, *id_options)
+        # A refitted critic sits on the set the other options name, a retrained student's too.
+        student_set = (student_steps, False, variant) if alone == "critic" else ()
+        source = CHECKPOINTS / scaled_name(
+            env_id, args.paths, args.teacher_steps, *id_options, *student_set
+        )
         from ctp.models import STAGES
 
         if not all((source / f"{k}.safetensors").is_file() for k in STAGES if k != alone):
-            flag = "--student-steps" if alone == "student" else "--absorbing-end"
+            flag = "--student-steps" if alone == "student" else "--absorbing-end and --critic-*"
             parser.error(f"{source} is not trained: run without {flag} first")
         _reuse(source, run_dir, retrained=alone)
     elif id_steps is not None:

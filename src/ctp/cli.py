@@ -82,6 +82,8 @@ class Train:
     """Leading dims of s_{k+M} the inverse dynamics reads, 0 all (default: the preset's)."""
     inverse_dynamics_noise: float | None = None
     """Std of noise on the normalised s_{k+M} when training the inverse dynamics (default: preset's)."""
+    critic_expectile: float | None = None
+    """tau of the critic's expectile loss in (0, 1); 0.5, the default, is the paper's MSE."""
     device: str = "auto"
     """auto, cpu or cuda[:i]."""
     seed: int = 0
@@ -226,6 +228,10 @@ def _train(cmd: Train) -> None:
         train_cfg = dataclasses.replace(
             train_cfg, inverse_dynamics_noise=cmd.inverse_dynamics_noise
         )
+    if cmd.critic_expectile is not None:
+        if not 0.0 < cmd.critic_expectile < 1.0:
+            raise CTPError(f"--critic-expectile {cmd.critic_expectile:g} must be in (0, 1)")
+        train_cfg = dataclasses.replace(train_cfg, critic_expectile=cmd.critic_expectile)
     cfg = dataclasses.replace(cfg, train=train_cfg)
     if cmd.dry_run:
         print(cfg.to_json())

@@ -118,6 +118,12 @@ class TrainConfig:
     """Std of Gaussian noise on the normalised s_{k+M} while training the inverse dynamics."""
     inverse_dynamics_seed: int | None = None
     """Seed of the inverse-dynamics stage alone (None: `seed`), to retrain it with another draw."""
+    critic_expectile: float = 0.5
+    """tau of the critic's expectile loss: 0.5 is the paper's MSE, above it leans to high returns."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.critic_expectile < 1.0:
+            raise ValueError(f"critic_expectile={self.critic_expectile} must be in (0, 1)")
 
     def seed_of(self, stage: str) -> int:
         """The seed a stage trains with: `inverse_dynamics_seed` for that stage when set."""

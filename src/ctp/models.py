@@ -112,7 +112,10 @@ def read_run_config(run_dir: Path) -> tuple[RunConfig, dict]:
     if not path.is_file():
         raise CTPError(f"{run_dir} is not a ctp run folder (no config.json)")
     meta = json.loads(path.read_text())
-    return RunConfig.from_json(json.dumps(meta["config"])), meta
+    try:
+        return RunConfig.from_json(json.dumps(meta["config"])), meta
+    except (ValueError, TypeError) as err:
+        raise CTPError(f"{path}: {err}") from None
 
 
 def load_run(run_dir: str | Path, device: str | torch.device = "cpu") -> RunModels:

@@ -263,7 +263,13 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     assert bench._label(f"{chosen}-absorbing").endswith(
         "on s_(k+M), critic on returns with an absorbing end"
     )
-    assert bench._budgets(f"{chosen}-absorbing")[-1] == 1 and bench._budgets(chosen)[-1] == 0
+    assert bench._budgets(f"{chosen}-absorbing")[8] == 1 and bench._budgets(chosen)[8] == 0
+    refit = f"{chosen}-student1000-adaptivedsm-critic20000-expectile0.9"
+    assert bench._label(refit).endswith(
+        "student 1,000 steps (adaptive lambda_DSM), critic 20,000 steps, critic expectile 0.9"
+    )
+    assert bench._budgets(refit)[-4:] == (1000, "-adaptivedsm", 0, 20000, 0.9)[-4:]
+    assert bench._budgets(f"{chosen}-expectile0.7")[-2:] == (0, 0.7)
     report = json.loads((bench.RESULTS / "maze2d.json").read_text())
     student_sets = [n for n in report["evaluations"] if "-student" in n]
     assert student_sets == [f"{chosen}-student5000", f"{chosen}-student20000"]

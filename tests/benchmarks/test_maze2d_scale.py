@@ -78,12 +78,16 @@ def test_student_steps_need_a_finished_set_and_the_inverse_dynamics_options(
 def test_absorbing_end_retrains_the_critic_alone(scale, monkeypatch, capsys):
     with pytest.raises(SystemExit):
         _main(scale, monkeypatch, "--absorbing-end")
-    assert f"{SOURCE} is not trained: run without --absorbing-end first" in capsys.readouterr().err
+    assert (
+        f"{SOURCE} is not trained: run without --absorbing-end and --critic-* first"
+        in capsys.readouterr().err
+    )
     _finished_source(scale)
     with pytest.raises(SystemExit):
         _main(scale, monkeypatch, "--absorbing-end", "--student-steps", "5000")
-    assert "--absorbing-end needs --inverse-dynamics-steps, not --student-steps" in (
-        capsys.readouterr().err
+    assert (
+        f"{SOURCE}-student5000 is not trained: run without --absorbing-end and --critic-* first"
+        in (capsys.readouterr().err)
     )
     assert scale.calls == []
     _main(scale, monkeypatch, "--absorbing-end")
@@ -95,6 +99,45 @@ def test_absorbing_end_retrains_the_critic_alone(scale, monkeypatch, capsys):
     assert trained_dir == run_dir and cfg.data.absorbing_end
     preset = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting")
     assert cfg.train.critic == preset.train.critic and cfg.data.gamma == preset.data.gamma
+
+
+def test_critic_options_refit_the_critic_alone_on_the_set_the_others_name(
+    scale, monkeypatch, capsys
+):
+    _finished_source(scale)
+    student_set = scale.CHECKPOINTS / f"{SOURCE}-student1000-adaptivedsm"
+    student_set.mkdir(parents=True)
+    for name in ["normalizers.json", *STAGE_FILES]:
+        (student_set / name).write_text(f"{name} of the student set")
+    _main(scale, monkeypatch, "--critic-expectile", "0.9")
+    student = ["--student-steps", "1000", "--student-dsm-weight", "adaptive"]
+    _main(scale, monkeypatch, *student, "--critic-steps", "20000", "--critic-expectile", "0.7")
+    (plain, (_, plain_dir)), (refit, (_, refit_dir)) = scale.calls
+    assert plain_dir == scale.CHECKPOINTS / f"{SOURCE}-expectile0.9"
+    assert (
+        refit_dir
+        == scale.CHECKPOINTS / f"{SOURCE}-student1000-adaptivedsm-critic20000-expectile0.7"
+    )
+    kept = ["teacher.safetensors", "student.safetensors", "inverse_dynamics.safetensors"]
+    for run_dir, source in ((plain_dir, "source"), (refit_dir, "student")):
+        copied = {p.name: p.read_text() for p in run_dir.iterdir()}
+        assert copied == {name: f"{name} of the {source} set" for name in kept}
+    preset = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting").train
+    assert plain.train.critic == preset.critic and plain.train.critic_expectile == 0.9
+    assert preset.critic_expectile == 0.5
+    assert refit.train.critic.steps == 20000 and refit.train.critic_expectile == 0.7
+    assert refit.train.student.steps == 1000 and refit.ctm.adaptive_dsm  # the student set's config
+    for bad, needle in (("1.0", "critic_expectile=1.0 must be in (0, 1)"), ("0", "in (0, 1)")):
+        with pytest.raises(SystemExit):
+            _main(scale, monkeypatch, "--critic-expectile", bad)
+        assert needle in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, "--critic-steps", "0")
+    assert "--critic-steps 0 must be positive" in capsys.readouterr().err
+    assert (
+        scale.critic_suffix(None, None) == "" and scale.critic_suffix(5000, None) == "-critic5000"
+    )
+    assert len(scale.calls) == 2
 
 
 def test_student_variants_change_the_ctm_settings_and_name_the_run(scale, monkeypatch):

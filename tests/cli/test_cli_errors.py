@@ -168,9 +168,10 @@ def test_a_reader_that_closes_the_pipe_early_gets_no_error():
     [
         ("--inverse-dynamics-relative", "5", "need 0 <= relative <= target dims <= 4"),
         ("--inverse-dynamics-noise", "-0.1", "inverse_dynamics_noise must be 0 or more"),
+        ("--critic-expectile", "1.5", "--critic-expectile 1.5 must be in (0, 1)"),
     ],
 )
-def test_inverse_dynamics_switches_are_checked_before_the_teacher_trains(
+def test_training_switches_are_checked_before_the_teacher_trains(
     capsys, tmp_path, umaze_dataset, flag, value, needle
 ):
     argv = ["train", "maze2d-umaze-v1", "--dataset", str(umaze_dataset)]
@@ -181,14 +182,15 @@ def test_inverse_dynamics_switches_are_checked_before_the_teacher_trains(
     assert not (tmp_path / "run" / "state").exists()
 
 
-def test_inverse_dynamics_switches_reach_the_resolved_config(capsys, tmp_path):
+def test_training_switches_reach_the_resolved_config(capsys, tmp_path):
     import json
 
     argv = ["train", "maze2d-umaze-v1", "--dataset", str(tmp_path / "absent.hdf5")]
     argv += ["--out", str(tmp_path / "run"), "--dry-run"]
     argv += ["--inverse-dynamics-relative", "2", "--inverse-dynamics-target-dims", "2"]
-    main([*argv, "--inverse-dynamics-noise", "0.05"])
+    main([*argv, "--inverse-dynamics-noise", "0.05", "--critic-expectile", "0.9"])
     cfg = json.loads(capsys.readouterr().out)
+    assert cfg["train"]["critic_expectile"] == 0.9
     assert cfg["heads"]["inverse_dynamics_relative"] == 2
     assert cfg["heads"]["inverse_dynamics_target_dims"] == 2
     assert cfg["train"]["inverse_dynamics_noise"] == 0.05

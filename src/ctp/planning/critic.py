@@ -7,6 +7,7 @@ CTP-versus-diffusion latency ratio.
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 
 from ctp.nets.mlp import MLP
@@ -24,6 +25,10 @@ class Critic(nn.Module):
         return self.mlp(plan.reshape(B, -1))[:, 0]  # (B, H * D) -> (B,)
 
 
-def critic_loss(model: Critic, plan: Tensor, returns: Tensor) -> Tensor:
-    """(V(x_0) - R_k)^2 per sample, (B,), with R_k normalised."""
-    return (model(plan) - returns) ** 2
+def critic_loss(model: Critic, plan: Tensor, returns: Tensor, expectile: float = 0.5) -> Tensor:
+    """2 |tau - 1(R_k < V)| (V(x_0) - R_k)^2 per sample, (B,), with R_k normalised and tau =
+    `expectile`. tau = 0.5 is the paper's (V - R_k)^2; tau > 0.5 weighs returns above V more, so
+    V fits an upper expectile of the returns of similar plans (the paper's outlook, IQL's loss)."""
+    u = returns - model(plan)  # (B,)
+    weight = torch.where(u < 0, 1.0 - expectile, expectile)
+    return 2.0 * weight * u**2

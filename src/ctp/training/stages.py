@@ -297,7 +297,8 @@ class InverseDynamicsStage(_Stage):
 
 
 class CriticStage(_Stage):
-    """V_alpha(x_0) -> normalised R_k by MSE on dataset windows (paper eq. for L_critic)."""
+    """V_alpha(x_0) -> normalised R_k on dataset windows: the paper's MSE (L_critic), or an
+    expectile loss with tau = `train.critic_expectile`."""
 
     name = "critic"
 
@@ -305,6 +306,7 @@ class CriticStage(_Stage):
         super().__init__(cfg, sampler, device)
         self.model = build_critic(cfg, obs_dim).to(device)
         self.train_model = self._trainable(self.model)
+        self.expectile = cfg.train.critic_expectile
         self.opt = torch.optim.Adam(self.model.parameters(), lr=self.stage_cfg.lr)
         self._modules = {"model": self.model}
         self._optimizers = {"opt": self.opt}
@@ -312,7 +314,7 @@ class CriticStage(_Stage):
     def step(self, step: int) -> dict[str, float]:
         b = self.sampler.sample(self.batch_size)
         with self.autocast():
-            loss = critic_loss(self.train_model, b.states, b.returns).mean()
+            loss = critic_loss(self.train_model, b.states, b.returns, self.expectile).mean()
         norm = self._apply(loss, self.model, self.opt)
         return {"loss": loss.item(), "grad_norm": norm}
 

@@ -392,7 +392,7 @@ def collect() -> tuple[dict, dict]:
                 m.group(0) for p in OUT.glob(f"{base}-teacher*") if (m := pattern.match(p.name))
             }
             for name in [base, *sorted(longer, key=_budgets)]:
-                rows = [r for evaluation in PLAN if (r := _evaluation(name, evaluation))]
+                rows = _first_evaluations(name)
                 if rows:
                     evaluations[name] = rows
                 race = OUT / f"{name}-latency.json"
@@ -516,11 +516,13 @@ def write_report() -> None:
         'its training targets; docs/choices.md, "Maze2D inverse dynamics, measured"); a set with',
         "teacher 10,000 steps shares the preset's own set's teacher, student and critic. A",
         '"student N steps" at the end means only the student was distilled again, for N steps,',
-        "on top of the set the rest of the label names (its teacher, inverse dynamics and critic).",
+        "on top of the set the rest of the label names (its teacher, inverse dynamics and critic);",
+        '"critic ..." after that means only the critic was fitted again on top of it.',
         "`maze2d-plans.md` checks the plans of these checkpoints against the maze's walls without",
         "a rollout, for every sampler setting.",
     ]
     lines += _candidates_table(all_results)
+    lines += _critic_table(all_results)
     lines += _one_candidate_table(all_results)
     lines += ["", "## Training: the committed checkpoints against the paper's settings", ""]
     lines += _training_table(list(all_results))
@@ -941,6 +943,71 @@ def _candidates_table(all_results: dict) -> list[str]:
         "",
         "| maze | sampler | candidates | seeds | normalized score | against 50 candidates, paired | success | first arrival | stays |",
         "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+CRITIC_VARIANT = re.compile(r"(?:-absorbing)?(?:-critic\d+)?(?:-expectile\d+(?:\.\d+)?)?$")
+
+
+def critic_source(name: str) -> str | None:
+    """The set a refitted critic's set (`<source>[-absorbing][-critic<C>][-expectile<tau>]`,
+    maze2d_scale.py) copied every other stage from; None for a set with the preset's critic."""
+    source = CRITIC_VARIANT.sub("", name)
+    return None if source == name else source
+
+
+def _same_evaluation(name: str, r: dict) -> dict | None:
+    """`name`'s evaluation with r's sampler, steps, candidates and first seed (fp32), if run."""
+    key = (r["sampler"], r["steps"], r.get("candidates", 50), r.get("seed", 0))
+    runs = [*_first_evaluations(name), *_reruns(name, precision="fp32"), *_candidate_runs(name)]
+    same = [
+        x
+        for x in runs
+        if (x["sampler"], x["steps"], x.get("candidates", 50), x.get("seed", 0)) == key
+    ]
+    return same[0] if same else None
+
+
+def _first_evaluations(name: str) -> list[dict]:
+    """`name`'s first evaluations (50 candidates, seeds from 0), in PLAN order."""
+    return [r for evaluation in PLAN if (r := _evaluation(name, evaluation))]
+
+
+def _score(r: dict) -> str:
+    return f"{_fmt(r['normalized_score'])} (n={r['episodes']})"
+
+
+def _critic_table(all_results: dict) -> list[str]:
+    """Every evaluation of a set with a refitted critic, beside its source set's same
+    evaluation (same sampler, steps, candidates and seeds), paired episode by episode."""
+    rows = []
+    for name, results in all_results.items():
+        source = critic_source(name)
+        if source is None:
+            continue
+        for r in [*results, *_reruns(name, precision="fp32"), *_candidate_runs(name)]:
+            base = _same_evaluation(source, r)
+            paired = "not run" if base is None else _paired(r, base)
+            theirs = "not run" if base is None else _score(base)
+            rows.append(
+                f"| {_label(name)} | {r['sampler']} {r['steps']} | {r.get('candidates', 50)} | "
+                f"{_seeds(r)} | {_score(r)} | {theirs} | {paired} | {r['success_rate']:.2f} | "
+                f"{_arrival(r)} |"
+            )
+    if not rows:
+        return []
+    return [
+        "",
+        "## Refitted critics",
+        "",
+        "Sets whose critic alone was fitted again (`benchmarks/maze2d_scale.py --absorbing-end`,",
+        "`--critic-steps`, `--critic-expectile`) on top of a source set, every other stage",
+        "copied. Paired: the score minus the source set's with the same sampler, steps,",
+        "candidates and seeds, episode by episode. With one candidate the critic has no say.",
+        "",
+        "| set | sampler | candidates | seeds | normalized score | source set's | paired | success | first arrival | stays |",
+        "|---|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
 

@@ -6,6 +6,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ctp.config import preset
@@ -488,3 +489,29 @@ def test_a_retrained_students_set_borrows_diffusion_runs_only_with_byte_identica
     (bench.CHECKPOINTS / variant / "critic.safetensors").write_bytes(b"the same bytez")
     assert bench.teacher_source(variant) is None
     assert [r["sampler"] for r in bench._candidate_runs(variant)] == ["ctm"]
+
+
+def test_a_refitted_critics_set_is_paired_with_its_source_on_the_same_evaluation(bench):
+    source = (
+        "maze2d-large-v1-goal_inpainting-teacher10000-id20000-idnoise0.05-student1000-adaptivedsm"
+    )
+    refit = f"{source}-critic50000-expectile0.9"
+    assert bench.critic_source(refit) == source and bench.critic_source(source) is None
+    assert bench.critic_source(f"{source}-absorbing") == source
+    theirs = _evaluation("ctm", 1, 50.0, 150, 900.0) | {"episode_scores": [60.0, 40.0] * 75}
+    _put(bench, f"{source}-ctm-1", theirs)
+    _put(bench, f"{refit}-ctm-1", _evaluation("ctm", 1, 120.0, 150, 900.0))
+    one = {"candidates": 1, "episode_scores": [130.0] * 150}
+    _put(bench, f"{refit}-ctm-1-n1", _evaluation("ctm", 1, 130.0, 150, 300.0) | one)
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    table = md.split("## Refitted critics")[1].split("\n## ")[0]
+    label = bench._label(refit)
+    assert label.endswith("(adaptive lambda_DSM), critic 50,000 steps, critic expectile 0.9")
+    # 120 minus 60, 40, 60, ...: +60 and +80 alternately.
+    stderr = np.std([60.0, 80.0] * 75, ddof=1) / np.sqrt(150)
+    assert (
+        f"| {label} | ctm 1 | 50 | 0-149 | 120.0 ± 2.0 (n=150) | 50.0 ± 2.0 (n=150) | "
+        f"+70.0 ± {stderr:.1f} |" in table
+    )
+    assert f"| {label} | ctm 1 | 1 | 0-149 | 130.0 ± 2.0 (n=150) | not run | not run |" in table

@@ -404,15 +404,20 @@ def collect() -> tuple[dict, dict]:
 SHARED_STAGES = ["teacher.safetensors", "critic.safetensors", "inverse_dynamics.safetensors"]
 
 
-def teacher_source(name: str) -> str | None:
+def teacher_source(name: str, one_candidate: bool = False) -> str | None:
     """The set a retrained student's set (`<source>-student<N>...`, maze2d_scale.py) copied its
     teacher, critic, inverse dynamics and normalisers from, when all four are byte-identical on
     disk: a diffusion evaluation, which reads no student, is then the same computation on both
-    and the source's stands for it. None otherwise."""
-    if "-student" not in name:
-        return None
+    and the source's stands for it. With `one_candidate` (a decision of one candidate never
+    consults the critic) the critic may differ, so a set whose critic alone was refitted
+    (`critic_source`) has its source too. None otherwise."""
     source = name.split("-student")[0]
-    for file in [*SHARED_STAGES, "normalizers.json"]:
+    if one_candidate:
+        source = CRITIC_VARIANT.sub("", source)
+    if source == name:
+        return None
+    stages = [f for f in SHARED_STAGES if not (one_candidate and f == "critic.safetensors")]
+    for file in [*stages, "normalizers.json"]:
         mine = _file_digest(CHECKPOINTS / name / file)
         if mine is None or mine != _file_digest(CHECKPOINTS / source / file):
             return None
@@ -435,11 +440,13 @@ def _digest(path: Path, version: tuple[int, int, int]) -> bytes:
 
 def _evaluation(name: str, evaluation: str, tail: str = "") -> dict | None:
     """results/maze2d/<name>-<evaluation><tail>.json; for a diffusion evaluation not run on
-    `name`, its teacher source's (`teacher_source`), marked `borrowed_from`."""
+    `name`, its teacher source's (`teacher_source`; one candidate when `tail` says -n1), marked
+    `borrowed_from`."""
     path = OUT / f"{name}-{evaluation}{tail}.json"
     if path.is_file():
         return json.loads(path.read_text())
-    source = teacher_source(name) if evaluation.startswith("diffusion") else None
+    one = re.match(r"-n1(?:-|$)", tail) is not None
+    source = teacher_source(name, one) if evaluation.startswith("diffusion") else None
     if source is None or not (OUT / f"{source}-{evaluation}{tail}.json").is_file():
         return None
     return json.loads((OUT / f"{source}-{evaluation}{tail}.json").read_text()) | {
@@ -879,9 +886,9 @@ def _candidate_runs(name: str) -> list[dict]:
     """Evaluations of `name` with another number of candidates than the planner's 50 (`ctp
     evaluate --candidates N`: results/maze2d/<run>-<evaluation>-n<N>[-seed<S>].json), in PLAN,
     N and seed order; diffusion ones not run on `name` come from its teacher source
-    (`teacher_source`)."""
+    (`teacher_source`; for one candidate, the critic may differ)."""
     found = {}
-    for run in [name, teacher_source(name)]:
+    for run in dict.fromkeys([name, teacher_source(name), teacher_source(name, True)]):
         if run is None:
             continue
         pattern = re.compile(
@@ -894,8 +901,9 @@ def _candidate_runs(name: str) -> list[dict]:
                 key is not None
                 and key not in found
                 and (run == name or m[1].startswith("diffusion"))
+                and (r := _evaluation(name, m[1], m[2])) is not None
             ):
-                found[key] = _evaluation(name, m[1], m[2])
+                found[key] = r
     return [found[key] for key in sorted(found)]
 
 
@@ -986,7 +994,8 @@ def _critic_table(all_results: dict) -> list[str]:
         source = critic_source(name)
         if source is None:
             continue
-        for r in [*results, *_reruns(name, precision="fp32"), *_candidate_runs(name)]:
+        runs = [*results, *_reruns(name, precision="fp32"), *_candidate_runs(name)]
+        for r in [r for r in runs if "borrowed_from" not in r]:  # this set's own runs only
             base = _same_evaluation(source, r)
             paired = "not run" if base is None else _paired(r, base)
             theirs = "not run" if base is None else _score(base)

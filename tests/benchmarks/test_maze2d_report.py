@@ -485,10 +485,41 @@ def test_a_retrained_students_set_borrows_diffusion_runs_only_with_byte_identica
     md = (bench.RESULTS / "maze2d.md").read_text()
     assert "| diffusion (its teacher source's run) | 20 |" in md
     assert "CTP-1 125.0 vs our diffusion-20 120.0 (n=30)" in md
-    # A stage that differs by one byte: nothing is borrowed.
+    # A critic that differs by one byte: only the one-candidate run, which never consults
+    # the critic, is still borrowed; a teacher that differs: nothing is.
     (bench.CHECKPOINTS / variant / "critic.safetensors").write_bytes(b"the same bytez")
     assert bench.teacher_source(variant) is None
+    assert bench.teacher_source(variant, one_candidate=True) == source
+    assert [r["sampler"] for r in bench._candidate_runs(variant)] == ["ctm", "diffusion"]
+    assert [r["sampler"] for r in bench.collect()[0][variant]] == ["ctm"]
+    (bench.CHECKPOINTS / variant / "teacher.safetensors").write_bytes(b"the same bytez")
+    assert bench.teacher_source(variant, one_candidate=True) is None
     assert [r["sampler"] for r in bench._candidate_runs(variant)] == ["ctm"]
+
+
+def test_a_refitted_critics_set_borrows_its_sources_one_candidate_diffusion_runs(bench):
+    source = "maze2d-umaze-v1-goal_inpainting-teacher10000-id20000-idnoise0.02"
+    refit = f"{source}-critic50000"
+    for name in (source, refit):
+        run_dir = bench.CHECKPOINTS / name
+        run_dir.mkdir(parents=True)
+        for file in [*bench.SHARED_STAGES, "normalizers.json", "student.safetensors"]:
+            (run_dir / file).write_bytes(b"the same bytes")
+        (run_dir / "critic.safetensors").write_bytes(name.encode())
+    one, ten = {"candidates": 1}, {"candidates": 10}
+    _put(bench, f"{source}-diffusion-20-n1", _evaluation("diffusion", 20, 130.0, 150, 900.0) | one)
+    _put(bench, f"{source}-diffusion-20-n10", _evaluation("diffusion", 20, 90.0, 150, 900.0) | ten)
+    _put(bench, f"{source}-diffusion-20", _evaluation("diffusion", 20, 120.0, 30, 900.0))
+    _put(bench, f"{refit}-ctm-1", _evaluation("ctm", 1, 125.0, 150, 900.0))
+    assert bench.teacher_source(refit) is None
+    assert bench.teacher_source(refit, one_candidate=True) == source
+    runs = bench._candidate_runs(refit)
+    assert [(r["normalized_score"]["mean"], r["borrowed_from"]) for r in runs] == [(130.0, source)]
+    assert [r["sampler"] for r in bench.collect()[0][refit]] == ["ctm"]
+    bench.write_report()
+    table = (bench.RESULTS / "maze2d.md").read_text().split("## Refitted critics")[1]
+    table = table.split("\n## ")[0]
+    assert "| ctm 1 | 50 |" in table and "| diffusion" not in table  # its own runs only
 
 
 def test_a_refitted_critics_set_is_paired_with_its_source_on_the_same_evaluation(bench):

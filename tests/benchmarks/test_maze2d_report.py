@@ -452,15 +452,20 @@ def test_one_candidate_sweeps_get_their_table_headline_cell_and_paired_verdict(b
     )
 
 
+def _checkpoint_sets(bench, names, own: str) -> None:
+    """Checkpoint folders whose stage and normaliser files hold the same bytes, but for `own`,
+    which holds each set's name."""
+    for name in names:
+        run_dir = bench.CHECKPOINTS / name
+        run_dir.mkdir(parents=True)
+        for file in [*bench.SHARED_STAGES, "normalizers.json", "student.safetensors"]:
+            (run_dir / file).write_bytes(name.encode() if file == own else b"the same bytes")
+
+
 def test_a_retrained_students_set_borrows_diffusion_runs_only_with_byte_identical_stages(bench):
     source = "maze2d-medium-v1-goal_inpainting-teacher10000-id20000-idnoise0.02"
     variant = f"{source}-student1000-dsm0.1-adaptivedsm"
-    for name in (source, variant):
-        run_dir = bench.CHECKPOINTS / name
-        run_dir.mkdir(parents=True)
-        for file in [*bench.SHARED_STAGES, "normalizers.json"]:
-            (run_dir / file).write_bytes(b"the same bytes")
-        (run_dir / "student.safetensors").write_bytes(name.encode())
+    _checkpoint_sets(bench, (source, variant), own="student.safetensors")
     assert bench.teacher_source(variant) == source and bench.teacher_source(source) is None
     assert bench._label(variant).endswith(
         "student 1,000 steps (lambda_DSM 0.1, adaptive lambda_DSM)"
@@ -500,12 +505,7 @@ def test_a_retrained_students_set_borrows_diffusion_runs_only_with_byte_identica
 def test_a_refitted_critics_set_borrows_its_sources_one_candidate_diffusion_runs(bench):
     source = "maze2d-umaze-v1-goal_inpainting-teacher10000-id20000-idnoise0.02"
     refit = f"{source}-critic50000"
-    for name in (source, refit):
-        run_dir = bench.CHECKPOINTS / name
-        run_dir.mkdir(parents=True)
-        for file in [*bench.SHARED_STAGES, "normalizers.json", "student.safetensors"]:
-            (run_dir / file).write_bytes(b"the same bytes")
-        (run_dir / "critic.safetensors").write_bytes(name.encode())
+    _checkpoint_sets(bench, (source, refit), own="critic.safetensors")
     one, ten = {"candidates": 1}, {"candidates": 10}
     _put(bench, f"{source}-diffusion-20-n1", _evaluation("diffusion", 20, 130.0, 150, 900.0) | one)
     _put(bench, f"{source}-diffusion-20-n10", _evaluation("diffusion", 20, 90.0, 150, 900.0) | ten)

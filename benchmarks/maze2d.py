@@ -91,7 +91,12 @@ RUNS = {
     "joined": (
         "",
         ", joined trajectory",
-        {"paths": "episodes", "join_timeouts": True, "goal_inpainting": False},
+        {
+            "paths": "episodes",
+            "join_timeouts": True,
+            "goal_inpainting": False,
+            "absorbing_end": False,
+        },
     ),
     "goal_arrivals": ("-goal_arrivals", ", goal-arrival paths", {"paths": "goal_arrivals"}),
     "goal_arrivals_id_episodes": (
@@ -417,11 +422,44 @@ def teacher_source(name: str, one_candidate: bool = False) -> str | None:
     if source == name:
         return None
     stages = [f for f in SHARED_STAGES if not (one_candidate and f == "critic.safetensors")]
-    for file in [*stages, "normalizers.json"]:
+    return source if _same_files(name, source, stages, one_candidate) else None
+
+
+def one_candidate_source(name: str) -> str | None:
+    """The set whose one-candidate CTP evaluations are the same computation as `name`'s: the
+    source of a refitted critic (`critic_source`) when its teacher, student and inverse dynamics
+    are byte-identical to `name`'s, and so are its normalisers but for the return range, which
+    only the critic reads (a decision of one candidate never consults the critic). None
+    otherwise."""
+    source = critic_source(name)
+    stages = ["teacher.safetensors", "student.safetensors", "inverse_dynamics.safetensors"]
+    if source is None or not _same_files(name, source, stages, critic_free=True):
+        return None
+    return source
+
+
+def _same_files(name: str, source: str, stages: list[str], critic_free: bool) -> bool:
+    """Whether `stages` and the normalisers are byte-identical in both sets; with
+    `critic_free`, the normalisers but for the critic's return range."""
+    for file in stages:
         mine = _file_digest(CHECKPOINTS / name / file)
         if mine is None or mine != _file_digest(CHECKPOINTS / source / file):
-            return None
-    return source
+            return False
+    if not critic_free:
+        mine = _file_digest(CHECKPOINTS / name / "normalizers.json")
+        return mine is not None and mine == _file_digest(CHECKPOINTS / source / "normalizers.json")
+    mine, theirs = (_planning_normalizers(CHECKPOINTS / n) for n in (name, source))
+    return mine is not None and mine == theirs
+
+
+def _planning_normalizers(run_dir: Path) -> dict | None:
+    """normalizers.json less the return range (return_min, return_max) that scales the critic's
+    targets; None if there is no such file."""
+    path = run_dir / "normalizers.json"
+    if not path.is_file():
+        return None
+    stats = json.loads(path.read_text())
+    return {k: v for k, v in stats.items() if not k.startswith("return_")}
 
 
 def _file_digest(path: Path) -> bytes | None:
@@ -440,13 +478,17 @@ def _digest(path: Path, version: tuple[int, int, int]) -> bytes:
 
 def _evaluation(name: str, evaluation: str, tail: str = "") -> dict | None:
     """results/maze2d/<name>-<evaluation><tail>.json; for a diffusion evaluation not run on
-    `name`, its teacher source's (`teacher_source`; one candidate when `tail` says -n1), marked
+    `name`, its teacher source's (`teacher_source`; one candidate when `tail` says -n1), and
+    for a one-candidate CTP evaluation its critic source's (`one_candidate_source`), marked
     `borrowed_from`."""
     path = OUT / f"{name}-{evaluation}{tail}.json"
     if path.is_file():
         return json.loads(path.read_text())
     one = re.match(r"-n1(?:-|$)", tail) is not None
-    source = teacher_source(name, one) if evaluation.startswith("diffusion") else None
+    if evaluation.startswith("diffusion"):
+        source = teacher_source(name, one)
+    else:
+        source = one_candidate_source(name) if one else None
     if source is None or not (OUT / f"{source}-{evaluation}{tail}.json").is_file():
         return None
     return json.loads((OUT / f"{source}-{evaluation}{tail}.json").read_text()) | {
@@ -886,9 +928,12 @@ def _candidate_runs(name: str) -> list[dict]:
     """Evaluations of `name` with another number of candidates than the planner's 50 (`ctp
     evaluate --candidates N`: results/maze2d/<run>-<evaluation>-n<N>[-seed<S>].json), in PLAN,
     N and seed order; diffusion ones not run on `name` come from its teacher source
-    (`teacher_source`; for one candidate, the critic may differ)."""
+    (`teacher_source`; for one candidate, the critic may differ), one-candidate CTP ones from
+    the source of its refitted critic (`one_candidate_source`)."""
     found = {}
-    for run in dict.fromkeys([name, teacher_source(name), teacher_source(name, True)]):
+    ctp_source = one_candidate_source(name)
+    sources = [name, teacher_source(name), teacher_source(name, True), ctp_source]
+    for run in dict.fromkeys(sources):
         if run is None:
             continue
         pattern = re.compile(
@@ -900,7 +945,11 @@ def _candidate_runs(name: str) -> list[dict]:
             if (
                 key is not None
                 and key not in found
-                and (run == name or m[1].startswith("diffusion"))
+                and (
+                    run == name
+                    or m[1].startswith("diffusion")
+                    or (run == ctp_source and m[3] == "1")
+                )
                 and (r := _evaluation(name, m[1], m[2])) is not None
             ):
                 found[key] = r

@@ -66,6 +66,28 @@ def scaled_name(
     return name + critic_variant
 
 
+NAMED_CRITIC_STEPS = 5_000
+"""The `cpu` preset's critic steps when the committed sets were trained, which their names
+count from (now 50 000, docs/choices.md)."""
+
+
+def named_base(cfg):
+    """The training a set's name counts from, unless it says otherwise (`-adaptivedsm`,
+    `-absorbing`, `-critic<N>`): the student's DSM loss weighted by a fixed lambda_DSM, returns
+    that stop at each episode's end, and at the `cpu` preset a critic of NAMED_CRITIC_STEPS
+    steps, as the `cpu` preset trained when the committed sets were made, so that the commands
+    recorded in them re-make them."""
+    critic = cfg.train.critic
+    if cfg.preset == "cpu":
+        critic = replace(critic, steps=NAMED_CRITIC_STEPS)
+    return replace(
+        cfg,
+        ctm=replace(cfg.ctm, adaptive_dsm=False),
+        data=replace(cfg.data, absorbing_end=False),
+        train=replace(cfg.train, critic=critic),
+    )
+
+
 def critic_suffix(steps: int | None, expectile: float | None) -> str:
     """The run-name suffix of a critic fitted with other settings than the preset's:
     `-critic<steps>`, `-expectile<tau>`, in that order ("" for none)."""
@@ -238,7 +260,7 @@ def main() -> None:
     from ctp.training.train import train
 
     env_id = MAZES[args.maze]
-    cfg = run_config(args.preset, env_id, args.paths)
+    cfg = named_base(run_config(args.preset, env_id, args.paths))
     teacher = replace(cfg.train.teacher, steps=args.teacher_steps)
     cfg = replace(cfg, train=replace(cfg.train, teacher=teacher))
     id_steps = args.inverse_dynamics_steps

@@ -203,8 +203,10 @@ def preset(name: str, env_id: str) -> RunConfig:
             horizon=task.horizon,
             stride=task.stride,
             gamma=task.gamma,
-            # Maze2D plans to the goal: per-target episodes, last state inpainted (docs/choices.md).
+            # Maze2D plans to the goal: per-target episodes, last state inpainted, and the
+            # critic's return goes on past each episode's end (docs/choices.md).
             goal_inpainting=task.domain == "maze2d",
+            absorbing_end=task.domain == "maze2d",
         ),
         model=TransformerConfig(depth=task.depth),
         # Maze2D's inverse dynamics learns from targets a little off the data, as the planner's
@@ -247,6 +249,7 @@ def with_paths(cfg: RunConfig, paths: Literal["episodes", "goal_arrivals"]) -> R
             gamma=1.0,
             join_timeouts=True,
             goal_inpainting=False,
+            absorbing_end=False,
         )
     elif paths == "episodes":  # the preset's own goal handling (the paper's for other names)
         known = cfg.preset in ("paper", "cpu", "demo", "tiny")
@@ -258,6 +261,7 @@ def with_paths(cfg: RunConfig, paths: Literal["episodes", "goal_arrivals"]) -> R
             gamma=task.gamma,
             join_timeouts=own.join_timeouts,
             goal_inpainting=own.goal_inpainting,
+            absorbing_end=own.absorbing_end,
         )
     else:
         raise CTPError(f"unknown paths {paths!r}; choose episodes or goal_arrivals")
@@ -293,13 +297,15 @@ def _cpu(base: RunConfig) -> RunConfig:
         base,
         model=replace(base.model, d_model=96),
         edm=replace(base.edm, high_noise_fraction=0.5),
-        ctm=replace(CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=700),
+        ctm=replace(
+            CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=700, adaptive_dsm=True
+        ),
         train=replace(
             base.train,
             teacher=StageConfig(steps=10_000, lr=3e-4, batch_size=128),
             student=StageConfig(steps=1_000, lr=1e-4, batch_size=64),
             inverse_dynamics=StageConfig(steps=20_000, lr=1e-3, batch_size=256),
-            critic=StageConfig(steps=5_000, lr=1e-3, batch_size=256),
+            critic=StageConfig(steps=50_000, lr=1e-3, batch_size=256),
             checkpoint_every=500,
         ),
     )
@@ -309,12 +315,13 @@ def _demo(base: RunConfig, *, maze2d: bool) -> RunConfig:
     """About five minutes of training on 2 CPU cores, for `ctp demo` (docs/presets.md).
 
     At this budget the Maze2D planner keeps the first-state-only setting on the joined
-    trajectory: with the goal inpainted it scored far lower (docs/choices.md). Its inverse
-    dynamics trains on the data's own targets (no noise), as when its score was measured.
+    trajectory: with the goal inpainted it scored far lower (docs/choices.md), and its critic's
+    return stops at the trajectory's end. Its inverse dynamics trains on the data's own targets
+    (no noise), as when its score was measured.
     """
     return replace(
         base,
-        data=replace(base.data, goal_inpainting=False, join_timeouts=maze2d),
+        data=replace(base.data, goal_inpainting=False, join_timeouts=maze2d, absorbing_end=False),
         model=replace(base.model, d_model=64),
         edm=replace(base.edm, high_noise_fraction=0.5),
         ctm=replace(CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=400),

@@ -458,8 +458,45 @@ def _checkpoint_sets(bench, names, own: str) -> None:
     for name in names:
         run_dir = bench.CHECKPOINTS / name
         run_dir.mkdir(parents=True)
-        for file in [*bench.SHARED_STAGES, "normalizers.json", "student.safetensors"]:
+        for file in [*bench.SHARED_STAGES, "student.safetensors"]:
             (run_dir / file).write_bytes(name.encode() if file == own else b"the same bytes")
+        stats = {"states": {"low": [0.0], "high": [1.0]}, "return_min": 0.0, "return_max": 1.0}
+        if own == "normalizers.json":
+            stats["states"] = {"low": [len(name)], "high": [1.0]}
+        (run_dir / "normalizers.json").write_text(json.dumps(stats))
+
+
+def test_an_absorbing_critics_set_borrows_its_sources_one_candidate_runs_of_both_samplers(bench):
+    source = (
+        "maze2d-umaze-v1-goal_inpainting-teacher10000-id20000-idnoise0.02-student1000-adaptivedsm"
+    )
+    refit = f"{source}-absorbing-critic50000"
+    _checkpoint_sets(bench, (source, refit), own="critic.safetensors")
+    stats = json.loads((bench.CHECKPOINTS / refit / "normalizers.json").read_text())
+    returns = stats | {"return_max": 100.0}  # the absorbing end's returns: a wider range
+    (bench.CHECKPOINTS / refit / "normalizers.json").write_text(json.dumps(returns))
+    one = {"candidates": 1}
+    _put(bench, f"{source}-ctm-1", _evaluation("ctm", 1, 50.0, 150, 900.0))
+    _put(bench, f"{source}-ctm-1-n1", _evaluation("ctm", 1, 130.0, 150, 300.0) | one)
+    _put(bench, f"{source}-ctm-2-n1", _evaluation("ctm", 2, 131.0, 150, 300.0) | one)
+    _put(bench, f"{source}-ctm-1-n10", _evaluation("ctm", 1, 90.0, 150, 300.0) | {"candidates": 10})
+    _put(bench, f"{refit}-ctm-1", _evaluation("ctm", 1, 140.0, 150, 900.0))
+    assert (
+        bench.one_candidate_source(refit) == source and bench.one_candidate_source(source) is None
+    )
+    assert bench.teacher_source(refit, one_candidate=True) is None  # its student is its own
+    runs = bench._candidate_runs(refit)
+    assert [(r["steps"], r["candidates"], r["borrowed_from"]) for r in runs] == [
+        (1, 1, source),
+        (2, 1, source),
+    ]  # not the 10-candidate run: that one asked the source's critic
+    assert [r["normalized_score"]["mean"] for r in bench.collect()[0][refit]] == [140.0]
+    stats["states"] = {"low": [0.5], "high": [1.0]}  # other state statistics: not the same plans
+    (bench.CHECKPOINTS / refit / "normalizers.json").write_text(json.dumps(stats))
+    assert bench.one_candidate_source(refit) is None and bench._candidate_runs(refit) == []
+    (bench.CHECKPOINTS / refit / "normalizers.json").write_text(json.dumps(returns))
+    (bench.CHECKPOINTS / refit / "student.safetensors").write_bytes(b"another student")
+    assert bench.one_candidate_source(refit) is None and bench._candidate_runs(refit) == []
 
 
 def test_a_retrained_students_set_borrows_diffusion_runs_only_with_byte_identical_stages(bench):

@@ -98,7 +98,32 @@ def test_absorbing_end_retrains_the_critic_alone(scale, monkeypatch, capsys):
     ((cfg, (_, trained_dir)),) = scale.calls
     assert trained_dir == run_dir and cfg.data.absorbing_end
     preset = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting")
-    assert cfg.train.critic == preset.train.critic and cfg.data.gamma == preset.data.gamma
+    named = scale.named_base(preset).train.critic
+    assert cfg.train.critic == named and cfg.data.gamma == preset.data.gamma
+
+
+def test_names_count_from_the_committed_sets_training_and_the_preset_is_one_of_them(
+    scale, monkeypatch
+):
+    preset = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting")
+    assert preset.train.critic.steps == 50_000 and preset.data.absorbing_end
+    assert preset.ctm.adaptive_dsm
+    _finished_source(scale)
+    adaptive = ["--student-steps", "1000", "--student-dsm-weight", "adaptive"]
+    _main(scale, monkeypatch, "--student-steps", "1000")  # no other option: the named training
+    _main(scale, monkeypatch, *adaptive)
+    student_set = scale.CHECKPOINTS / f"{SOURCE}-student1000-adaptivedsm"
+    for name in STAGE_FILES:
+        (student_set / name).write_text(f"{name} of the student set")
+    _main(scale, monkeypatch, *adaptive, "--absorbing-end", "--critic-steps", "50000")
+    (fixed, (_, fixed_dir)), _, (refit, (_, refit_dir)) = scale.calls
+    assert fixed_dir.name == f"{SOURCE}-student1000" and not fixed.ctm.adaptive_dsm
+    assert fixed.train.critic.steps == scale.NAMED_CRITIC_STEPS == 5_000
+    assert not fixed.data.absorbing_end
+    assert refit_dir.name == f"{SOURCE}-student1000-adaptivedsm-absorbing-critic50000"
+    assert refit.trains_as(preset)  # the set the benchmark's headline rows read
+    paper = scale.run_config("paper", "maze2d-umaze-v1", "goal_inpainting")
+    assert scale.named_base(paper).train.critic == paper.train.critic  # steps only at cpu
 
 
 def test_critic_options_refit_the_critic_alone_on_the_set_the_others_name(
@@ -123,7 +148,8 @@ def test_critic_options_refit_the_critic_alone_on_the_set_the_others_name(
         copied = {p.name: p.read_text() for p in run_dir.iterdir()}
         assert copied == {name: f"{name} of the {source} set" for name in kept}
     preset = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting").train
-    assert plain.train.critic == preset.critic and plain.train.critic_expectile == 0.9
+    assert plain.train.critic.steps == scale.NAMED_CRITIC_STEPS
+    assert plain.train.critic.lr == preset.critic.lr and plain.train.critic_expectile == 0.9
     assert preset.critic_expectile == 0.5
     assert refit.train.critic.steps == 20000 and refit.train.critic_expectile == 0.7
     assert refit.train.student.steps == 1000 and refit.ctm.adaptive_dsm  # the student set's config

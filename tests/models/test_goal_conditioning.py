@@ -188,6 +188,15 @@ def test_absorbing_end_is_refused_outside_maze2d_and_with_gamma_one(capsys):
     maze = preset("tiny", "maze2d-umaze-v1")
     absorbing = dataclasses.replace(maze, data=dataclasses.replace(maze.data, absorbing_end=True))
     check_maze2d_switches(absorbing)
-    dv = with_paths(absorbing, "goal_arrivals")  # DV's paths: gamma 1
+    assert preset("cpu", "maze2d-umaze-v1").data.absorbing_end  # the Maze2D default
+    dv = with_paths(absorbing, "goal_arrivals")  # DV's paths: gamma 1, no absorbing end
+    assert dv.data.gamma == 1.0 and not dv.data.absorbing_end
+    check_maze2d_switches(dv)
+    dv_absorbing = dataclasses.replace(dv, data=dataclasses.replace(dv.data, absorbing_end=True))
     with pytest.raises(CTPError, match=r"needs data\.gamma < 1"):
-        check_maze2d_switches(dv)
+        check_maze2d_switches(dv_absorbing)
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "maze2d-umaze-v1", "--dataset", "x.hdf5", "--out", "run", "--paths",
+              "goal_arrivals", "--absorbing-end", "True", "--dry-run"])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and "needs data.gamma < 1" in err[0]

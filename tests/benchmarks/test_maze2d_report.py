@@ -484,7 +484,8 @@ def test_an_absorbing_critics_set_borrows_its_sources_one_candidate_runs_of_both
     assert (
         bench.one_candidate_source(refit) == source and bench.one_candidate_source(source) is None
     )
-    assert bench.teacher_source(refit, one_candidate=True) is None  # its student is its own
+    # CTP runs come only from the set whose student this is, never from a diffusion source.
+    assert bench.teacher_source(refit, one_candidate=True) is None  # none here
     runs = bench._candidate_runs(refit)
     assert [(r["steps"], r["candidates"], r["borrowed_from"]) for r in runs] == [
         (1, 1, source),

@@ -622,6 +622,7 @@ def write_report() -> None:
         "",
         *commands,
     ]
+    lines += _unfinished()
     lines += ["", "## Latency, 1 environment x 50 candidates", ""]
     for name, race in races.items():
         for precision, r in _precisions(race):
@@ -905,6 +906,37 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
                 f"CTP-1 {ctp_ms:.1f} ms (target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')})"
             )
     return out
+
+
+def _unfinished() -> list[str]:
+    """A section on the evaluations stopped part-way whose parts wait in results/maze2d/*.partial
+    for `ctp evaluate ... --resume` (ctp.eval.resume); none of their episodes is in a table."""
+    rows = []
+    for folder in sorted(OUT.glob("*.json.partial")):
+        parts = [json.loads(p.read_text()) for p in sorted(folder.glob("part-*.json"))]
+        if not parts:
+            continue
+        key, infos = parts[0]["key"], [part["part"] for part in parts]
+        done = sum(len(part["run"]["episodes"]) for part in parts)
+        machines = " + ".join(dict.fromkeys(info["device"] for info in infos))
+        commits = " + ".join(dict.fromkeys(info["git_commit"][:7] for info in infos))
+        rows.append(
+            f"- `{folder.name[: -len('.json.partial')]}`: {key['sampler']} {key['steps']}, "
+            f"{key['candidates']} candidates, seed {key['seed']}: {done} of {key['episodes']} "
+            f"episodes saved by {len(infos)} part(s) ({commits}; {machines}); "
+            f"`{infos[-1]['command']}`"
+        )
+    if not rows:
+        return []
+    return [
+        "",
+        "## Unfinished evaluations",
+        "",
+        "Stopped part-way (a session ended); their finished episodes are saved and the command",
+        "with `--resume` goes on from them. No table above counts them until they finish.",
+        "",
+        *rows,
+    ]
 
 
 def _reruns(name: str, evaluation: str = "*", precision: str | None = None) -> list[dict]:

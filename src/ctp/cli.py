@@ -128,6 +128,8 @@ class Evaluate:
     """Write the Maze2D picture of plans and trajectory."""
     progress: bool = True
     """Show a progress bar over episodes."""
+    resume: bool = False
+    """Go on with the unfinished evaluation saved in OUT.partial/ (its settings must match)."""
 
 
 @dataclass(frozen=True)
@@ -264,6 +266,7 @@ def _evaluate(cmd: Evaluate) -> None:
         out=cmd.out,
         plot=cmd.plot,
         progress=cmd.progress,
+        resume=cmd.resume,
     )
     from ctp import distributed
     from ctp.eval.report import format_results_table

@@ -584,3 +584,30 @@ def test_a_refitted_critics_set_is_paired_with_its_source_on_the_same_evaluation
         f"+70.0 ± {stderr:.1f} |" in table
     )
     assert f"| {label} | ctm 1 | 1 | 0-149 | 130.0 ± 2.0 (n=150) | not run | not run |" in table
+
+
+def test_an_evaluation_stopped_part_way_is_listed_as_unfinished_and_counted_nowhere(bench):
+    from ctp.eval.resume import Progress
+    from ctp.eval.rollout import EvalRun
+
+    name = "maze2d-umaze-v1-diffusion-20"
+    key = {"sampler": "diffusion", "steps": 20, "candidates": 50, "seed": 0, "episodes": 30}
+    saved = EvalRun("maze2d-umaze-v1", "sum", 5, 0, True, episodes=[0, 1, 2, 3, 4])
+    Progress(bench.OUT / f"{name}.json", key, "cpu", "s1", 0).save(saved)
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    report = json.loads((bench.RESULTS / "maze2d.json").read_text())
+    assert "## Unfinished evaluations" in md
+    (line,) = [x for x in md.splitlines() if x.startswith(f"- `{name}`")]
+    assert "diffusion 20, 50 candidates, seed 0: 5 of 30 episodes saved by 1 part(s)" in line
+    assert report["evaluations"] == {}
+    assert "## Unfinished evaluations" not in _report_without_parts(bench)
+
+
+def _report_without_parts(bench) -> str:
+    import shutil
+
+    for folder in bench.OUT.glob("*.json.partial"):
+        shutil.rmtree(folder)
+    bench.write_report()
+    return (bench.RESULTS / "maze2d.md").read_text()

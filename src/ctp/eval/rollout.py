@@ -16,10 +16,11 @@ by the raw sum of sparse rewards over the full episode (the episode does not sto
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -227,6 +228,7 @@ def evaluate(
     goal_inpainting: bool = False,
     parallel: bool | None = None,
     episode_ids: Sequence[int] | None = None,
+    on_batch: Callable[[EvalRun], None] | None = None,
 ) -> EvalRun:
     """Run `episodes` episodes of `env_id` with `planner`, `num_envs` in lock-step at a time.
 
@@ -236,6 +238,8 @@ def evaluate(
     to the planner (Maze2D only). parallel: one process per environment (gymnasium
     AsyncVectorEnv); None uses it for kitchen only. episode_ids: run only these episodes of
     range(episodes), in this order (episode i is still reset with seed + i); None runs them all.
+    on_batch: called after every batch with the episodes finished so far (an EvalRun whose
+    wall_seconds is the time spent so far), e.g. to save progress (ctp.eval.resume).
     """
     task = get_task(env_id)
     if episodes < 1:
@@ -282,22 +286,39 @@ def evaluate(
                 seeded,
             )
             run.recordings.extend(_recording(tr, task, planner, finished) for tr in traces)
+            if on_batch is not None:
+                on_batch(_finished_run(run, task, ids[: first + len(batch)], finished, start_time))
     finally:
         bar.close()
         pool.close()
+    return _finished_run(run, task, ids, finished, start_time)
+
+
+def _finished_run(
+    run: EvalRun,
+    task: TaskInfo,
+    ids: list[int],
+    finished: dict[int, tuple[float, bool, int, int | None]],
+    start_time: float,
+) -> EvalRun:
+    """`run` (its latencies, batch sizes and recordings) with the per-episode lists of `ids`."""
+    done = dataclasses.replace(run, episodes=list(ids), recordings=list(run.recordings))
+    for name in ("returns", "scores", "normalized_scores", "successes", "lengths"):
+        setattr(done, name, [])
+    done.first_rewards = []
+    done.latencies, done.batch_sizes = list(run.latencies), list(run.batch_sizes)
     for i in ids:
         R, success, length, first_reward = finished[i]
         score = task_score(R, task.score_mode)
-        run.returns.append(R)
-        run.scores.append(score)
-        run.normalized_scores.append(task.normalized_score(score))
-        run.successes.append(success)
-        run.lengths.append(length)
-        run.first_rewards.append(first_reward)
-    if task.score_mode == "kitchen":
-        run.has_success = True
-    run.wall_seconds = time.perf_counter() - start_time
-    return run
+        done.returns.append(R)
+        done.scores.append(score)
+        done.normalized_scores.append(task.normalized_score(score))
+        done.successes.append(success)
+        done.lengths.append(length)
+        done.first_rewards.append(first_reward)
+    done.has_success = run.has_success or task.score_mode == "kitchen"
+    done.wall_seconds = time.perf_counter() - start_time
+    return done
 
 
 def _takes_seeds(planner: Any) -> bool:

@@ -6,8 +6,9 @@ evaluate CTP with 1 and 2 steps and the diffusion baseline with K = 1, 2, 5, 10,
 steps, time one decision of each (1 environment x 50 candidates), and write
 benchmarks/results/maze2d.json, maze2d.md and the two figures. Each evaluation and each latency
 race is its own file under benchmarks/results/maze2d/, and the report is rebuilt from those files:
-every step skips what is already there, so the command can be re-run (also across sessions)
-until everything is, and processes that run different mazes or `--evals` side by side do not
+every step skips what is already there and an evaluation a stop left unfinished goes on from
+its saved episodes (`ctp evaluate --resume`), so the command can be re-run (also across
+sessions) until everything is, and processes that run different mazes or `--evals` side by side do not
 overwrite each other's results. `--paths` picks the set of checkpoints (docs/choices.md), each
 with its own file-name suffix and row label: `goal_inpainting` (the presets' default, suffix
 `-goal_inpainting`) trains on the per-target episodes of the data (each ends where the controller
@@ -243,6 +244,7 @@ def run_maze(env_id: str, args) -> None:
             device=args.device,
             out=out,
             plot=True,
+            resume=True,
         )
         if png is not None and evaluation == "ctm-1" and not args.seed:
             shutil.copy(png, RESULTS / f"{name}-ctp-1.png")

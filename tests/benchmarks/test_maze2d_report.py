@@ -328,6 +328,7 @@ def test_the_script_evaluates_the_set_trained_as_it_trains_and_names_reseeded_ru
 
     def fake_evaluate(run_dir, **kwargs):
         evaluated.append((Path(run_dir).name, kwargs["seed"], Path(kwargs["out"]).name))
+        assert kwargs["resume"] is True  # a stopped evaluation goes on from its saved episodes
         result = _evaluation("ctm", 1, 120.0, 150, 900.0) | {"seed": kwargs["seed"]}
         Path(kwargs["out"]).write_text(json.dumps(result))
         return result, kwargs["out"], None

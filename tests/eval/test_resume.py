@@ -128,6 +128,14 @@ def test_parts_of_another_evaluation_are_refused_by_name(
     finally:
         weights.write_bytes(original)
 
+    saved = json.loads(part.read_text())
+    del saved["part"]["session"]
+    part.write_text(json.dumps(saved))
+    with pytest.raises(
+        CTPError, match=r"not a readable evaluation part \(its part lacks 'session'"
+    ):
+        _evaluate(tiny_run, out, resume=True)
+
     part.write_text("{not json")
     with pytest.raises(CTPError, match=rf"{part.name} is not a readable evaluation part"):
         _evaluate(tiny_run, out, resume=True)

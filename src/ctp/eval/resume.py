@@ -27,6 +27,7 @@ from ctp.training.checkpoint import write_json
 PART_FORMAT = 1  # the layout of a part file; a part of another layout is refused
 RUN_FILES = ("config.json", "normalizers.json")  # with every *.safetensors of the run folder
 _SAVED = [f.name for f in dataclasses.fields(EvalRun) if f.name != "recordings"]
+PART_INFO = ("session", "episodes", "wall_seconds", "git_commit", "device", "command", "date")
 
 
 def partial_dir(out: Path) -> Path:
@@ -76,8 +77,11 @@ def _read_part(path: Path, key: dict[str, Any]) -> tuple[EvalRun, dict[str, Any]
         raise CTPError(f"{path} is not a readable evaluation part ({e})") from e
     if fmt != PART_FORMAT:
         raise CTPError(f"{path} has part format {fmt!r}; this version reads {PART_FORMAT}")
-    if not isinstance(part_key, dict) or not isinstance(saved, dict):
-        raise CTPError(f"{path} is not a readable evaluation part (key or run is not an object)")
+    if not all(isinstance(x, dict) for x in (part_key, saved, info)):
+        raise CTPError(f"{path} is not a readable evaluation part (key, run or part not an object)")
+    missing = [k for k in PART_INFO if k not in info]
+    if missing:
+        raise CTPError(f"{path} is not a readable evaluation part (its part lacks {missing[0]!r})")
     differ = [k for k in sorted({*key, *part_key}) if key.get(k) != part_key.get(k)]
     if differ:
         k = differ[0]

@@ -8,8 +8,8 @@ benchmarks/results/maze2d.json, maze2d.md and the two figures. Each evaluation a
 race is its own file under benchmarks/results/maze2d/, and the report is rebuilt from those files:
 every step skips what is already there and an evaluation a stop left unfinished goes on from
 its saved episodes (`ctp evaluate --resume`), so the command can be re-run (also across
-sessions) until everything is, and processes that run different mazes or `--evals` side by side do not
-overwrite each other's results. `--paths` picks the set of checkpoints (docs/choices.md), each
+sessions) until everything is, and processes that run different mazes or `--evals` side by
+side do not overwrite each other's results. `--paths` picks the set of checkpoints (docs/choices.md), each
 with its own file-name suffix and row label: `goal_inpainting` (the presets' default, suffix
 `-goal_inpainting`) trains on the per-target episodes of the data (each ends where the controller
 stops at its target and is repeat-padded from there) with each window's last state inpainted,

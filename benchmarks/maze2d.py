@@ -913,6 +913,8 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
 def _unfinished() -> list[str]:
     """A section on the evaluations stopped part-way whose parts wait in results/maze2d/*.partial
     for `ctp evaluate ... --resume` (ctp.eval.resume); none of their episodes is in a table."""
+    from ctp.eval.resume import joined
+
     rows = []
     for folder in sorted(OUT.glob("*.json.partial")):
         parts = [json.loads(p.read_text()) for p in sorted(folder.glob("part-*.json"))]
@@ -920,8 +922,8 @@ def _unfinished() -> list[str]:
             continue
         key, infos = parts[0]["key"], [part["part"] for part in parts]
         done = sum(len(part["run"]["episodes"]) for part in parts)
-        machines = " + ".join(dict.fromkeys(info["device"] for info in infos))
-        commits = " + ".join(dict.fromkeys(info["git_commit"][:7] for info in infos))
+        machines = joined([info["device"] for info in infos])
+        commits = joined([info["git_commit"][:7] for info in infos])
         rows.append(
             f"- `{folder.name[: -len('.json.partial')]}`: {key['sampler']} {key['steps']}, "
             f"{key['candidates']} candidates, seed {key['seed']}: {done} of {key['episodes']} "

@@ -76,3 +76,19 @@ def tiny_models(*, random_weights: bool = False):
     states = MinMaxNormalizer(np.array([0.3, 0.3, -5.0, -5.0]), np.array([3.3, 3.3, 5.0, 5.0]))
     actions = MinMaxNormalizer(-np.ones(2), np.ones(2))
     return RunModels(cfg, 4, 2, Normalizers(states, actions, 0.0, 1.0), *(m.eval() for m in parts))
+
+
+def short_umaze(steps: int):
+    """maze2d-umaze-v1's TaskInfo with episodes cut to `steps` steps."""
+    from ctp.envs.registry import get_task
+
+    return dataclasses.replace(get_task("maze2d-umaze-v1"), max_episode_steps=steps)
+
+
+def install_short_umaze(steps: int) -> None:
+    """Make ctp.eval.rollout see maze2d-umaze-v1 with `steps`-step episodes (this process only:
+    for spawned workers; in-process tests use the `install_task` fixture)."""
+    import ctp.eval.rollout as rollout
+
+    task, real = short_umaze(steps), rollout.get_task
+    rollout.get_task = lambda env_id: task if env_id == task.name else real(env_id)

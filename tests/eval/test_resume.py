@@ -3,7 +3,6 @@ in one process or several, and refuses parts of another evaluation."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -12,13 +11,11 @@ import torch
 import torch.multiprocessing as mp
 
 from ctp.cli import main
-from ctp.config import preset
-from ctp.envs.registry import TaskInfo, get_task
+from ctp.envs.registry import TaskInfo
 from ctp.errors import CTPError
 from ctp.eval.resume import Progress, partial_dir, session_wall_seconds
 from ctp.eval.workflow import evaluate_run
-from ctp.training.train import train
-from helpers import free_port, join_env
+from helpers import free_port, install_short_umaze, join_env, short_umaze
 
 UMAZE = "maze2d-umaze-v1"
 STEPS = 30  # episode length of these tests
@@ -28,20 +25,9 @@ PER_EPISODE = ("episode_returns", "episode_scores", "episode_lengths", "episode_
 WORLD = 2
 
 
-def _short_umaze() -> TaskInfo:
-    return dataclasses.replace(get_task(UMAZE), max_episode_steps=STEPS)
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory, umaze_dataset) -> Path:
-    """A run folder of the `tiny` preset trained on the small U-maze dataset (about 2 s)."""
-    out = tmp_path_factory.mktemp("resume") / "run"
-    return train(preset("tiny", UMAZE), umaze_dataset, out, progress=False)
-
-
 @pytest.fixture
 def short_task(install_task) -> TaskInfo:
-    return install_task(_short_umaze())
+    return install_task(short_umaze(STEPS))
 
 
 class Stop(Exception):
@@ -165,12 +151,9 @@ def test_wall_seconds_add_up_over_sessions_and_not_over_processes():
 
 
 def _worker(rank: int, port: int, run: str, out: str, dump: str) -> None:
-    import ctp.eval.rollout as rollout
-
     join_env(rank, WORLD, port)
     torch.set_num_threads(1)
-    task, real = _short_umaze(), rollout.get_task
-    rollout.get_task = lambda env_id: task if env_id == UMAZE else real(env_id)
+    install_short_umaze(STEPS)
     results = _evaluate(Path(run), Path(out), resume=True)
     Path(dump, f"rank-{rank}.json").write_text(json.dumps(results))
 

@@ -3,7 +3,6 @@ the episodes gather them into one results file equal to a single-process evaluat
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -12,14 +11,12 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from ctp.config import preset
-from ctp.envs.registry import TaskInfo, get_task
+from ctp.envs.registry import TaskInfo
 from ctp.errors import CTPError
 from ctp.eval.rollout import evaluate, merge_runs, noise_seed
 from ctp.eval.workflow import evaluate_run
 from ctp.planning.planner import Planner
-from ctp.training.train import train
-from helpers import free_port, join_env
+from helpers import free_port, install_short_umaze, join_env, short_umaze
 
 UMAZE = "maze2d-umaze-v1"
 STEPS = 40  # episode length of these tests
@@ -27,28 +24,9 @@ SEED = 27  # reset seeds 27..30: episodes 0 and 3 start inside the goal radius, 
 WORLD = 2
 
 
-def _short_umaze() -> TaskInfo:
-    return dataclasses.replace(get_task(UMAZE), max_episode_steps=STEPS)
-
-
-def _install_short_umaze() -> None:
-    """Make ctp.eval.rollout see maze2d-umaze-v1 with STEPS-step episodes (this process only)."""
-    import ctp.eval.rollout as rollout
-
-    task, real = _short_umaze(), rollout.get_task
-    rollout.get_task = lambda env_id: task if env_id == UMAZE else real(env_id)
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory, umaze_dataset) -> Path:
-    """A run folder of the `tiny` preset trained on the small U-maze dataset (about 2 s)."""
-    out = tmp_path_factory.mktemp("sharded") / "run"
-    return train(preset("tiny", UMAZE), umaze_dataset, out, progress=False)
-
-
 @pytest.fixture
 def short_task(install_task) -> TaskInfo:
-    return install_task(_short_umaze())
+    return install_task(short_umaze(STEPS))
 
 
 def test_noise_seed_is_the_documented_arithmetic():
@@ -143,7 +121,7 @@ def test_shards_merge_into_the_whole_evaluation(tiny_run, short_task):
 def _worker(rank: int, port: int, run: str, out: str, dump: str) -> None:
     join_env(rank, WORLD, port)
     torch.set_num_threads(1)
-    _install_short_umaze()
+    install_short_umaze(STEPS)
     results, path, png = evaluate_run(
         run, episodes=4, num_envs=2, seed=SEED, device="cpu", out=out, progress=False
     )

@@ -1163,70 +1163,110 @@ def _short(name: str) -> str:
     return name.removeprefix(_env(name)).lstrip("-") or "joined"
 
 
+SAMPLER_NAMES = {"ctm": "CTP", "diffusion": "diffusion (Heun)"}
+
+
+def _score_series(all_results: dict, headline: set[str]) -> dict[str, list[tuple]]:
+    """{maze: [(label, sampler, linestyle, [(steps, mean, stderr), ...]), ...]}: the score
+    figure's curves, the headline set's only, by sampler, with 50 candidates (solid) and with
+    one on the first start seeds (dashed)."""
+    series = {env_id: [] for env_id in MAZES.values()}
+    for name in sorted(n for n in headline if _env(n) in series):
+        for results, what, style in (
+            (all_results.get(name, []), "50 candidates (ours)", "-"),
+            (list(_one_candidate_sweep(name).values()), "one candidate (ours)", "--"),
+        ):
+            for sampler, sampler_name in SAMPLER_NAMES.items():
+                rows = sorted(
+                    (r for r in results if r["sampler"] == sampler), key=lambda r: r["steps"]
+                )
+                points = [
+                    (r["steps"], r["normalized_score"]["mean"], r["normalized_score"]["stderr"])
+                    for r in rows
+                ]
+                if points:
+                    series[_env(name)].append((f"{sampler_name}, {what}", sampler, style, points))
+    return series
+
+
 def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
-    """maze2d-score.png: per maze, normalized score against denoising steps for the headline
-    set (with 50 candidates, and dashed with one) and each set evaluated at more than one
-    setting (other single points are in the tables only); maze2d-latency.png: decision
-    latency against steps for the headline sets' latency races (every race if none has one).
-    Log x-axis, both samplers on each."""
+    """maze2d-score.png: per maze, the `_score_series` curves and the paper's CTP and Diffuser
+    scores as labelled reference lines; maze2d-latency.png: decision latency against steps from
+    the headline sets' latency races (every race if none has one). Log x-axis. The other sets
+    are in the tables only."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ctp.eval.resume import joined
+
     markers = {"ctm": "o", "diffusion": "s"}
+    colors = {"ctm": "tab:blue", "diffusion": "tab:red"}
+    series = _score_series(all_results, headline)
 
-    def curves(ax, results, label: str, linestyle: str = "-") -> None:
-        """One score-against-steps curve per sampler of `results`, labelled `label: sampler`."""
-        for sampler, marker in markers.items():
-            rows = sorted((r for r in results if r["sampler"] == sampler), key=lambda r: r["steps"])
-            if rows:
-                ax.errorbar(
-                    [r["steps"] for r in rows],
-                    [r["normalized_score"]["mean"] for r in rows],
-                    yerr=[r["normalized_score"]["stderr"] for r in rows],
-                    marker=marker,
-                    linestyle=linestyle,
-                    capsize=2,
-                    label=f"{label}: {sampler}",
-                )
-
-    fig, axes = plt.subplots(1, len(MAZES), figsize=(15, 4.5), sharey=True)
+    fig, axes = plt.subplots(1, len(MAZES), figsize=(15, 5), sharey=True)
     for ax, env_id in zip(axes, MAZES.values(), strict=True):
-        for name, results in all_results.items():
-            if _env(name) != env_id or (len(results) < 2 and name not in headline):
-                continue
-            curves(ax, results, f"{_short(name)}{' (headline)' if name in headline else ''}")
-        for name in sorted(n for n in headline if _env(n) == env_id):
-            sweep = _one_candidate_sweep(name).values()
-            curves(ax, sweep, f"{_short(name)} (headline), one candidate", "--")
+        for label, sampler, style, points in series[env_id]:
+            steps, means, stderrs = zip(*points, strict=True)
+            ax.errorbar(
+                steps,
+                means,
+                yerr=stderrs,
+                marker=markers[sampler],
+                color=colors[sampler],
+                linestyle=style,
+                mfc=None if style == "-" else "none",
+                capsize=2,
+                label=label,
+            )
+        for method, style in (("CTP", ":"), ("Diffuser", "-.")):
+            ax.axhline(PAPER[env_id][method][0], color="grey", linestyle=style, linewidth=1)
+            ax.annotate(
+                f"paper {method} (reference)",
+                (0.02, PAPER[env_id][method][0]),
+                xycoords=("axes fraction", "data"),
+                textcoords="offset points",
+                xytext=(0, 3),
+                fontsize=7,
+                color="dimgrey",
+            )
         ax.set_title(env_id)
         ax.set_xscale("log")
         ax.set_xlim(0.8, 50)  # every panel on PLAN's 1 .. 40 steps
         ax.set_xlabel("steps (CTM jumps or Heun steps K)")
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6)
-    axes[0].set_ylabel("normalized score (D4RL)")
+            ax.legend(fontsize=7, loc="lower right")
+    axes[0].set_ylabel("normalized score (D4RL), mean ± s.e.")
+    fig.suptitle("Headline checkpoint set of each maze (the `cpu` preset); other sets: maze2d.md")
     fig.tight_layout()
     fig.savefig(RESULTS / "maze2d-score.png", dpi=120)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     shown = {n: r for n, r in races.items() if n in headline} or races  # the rest: in the tables
+    single = len({_env(n) for n in shown}) == len(shown)  # one race per maze: name the maze only
     for name, race in shown.items():
         for (precision, r), style in zip(_precisions(race), ("-", "--", ":"), strict=False):
             lat = r["latency_ms"]
             for sampler, marker in markers.items():
                 xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
                 ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
-                label = f"{_env(name)} {_short(name)}, {precision}: {sampler}"
-                ax.plot(xs, ys, style, marker=marker, label=label)
+                which = _env(name) if single else f"{_env(name)} {_short(name)}"
+                ax.plot(
+                    xs,
+                    ys,
+                    style,
+                    marker=marker,
+                    label=f"{which}, {precision}: {SAMPLER_NAMES[sampler]}",
+                )
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("steps (CTM jumps or Heun steps K)")
-    ax.set_ylabel("decision latency (ms, 1 env x 50 candidates)")
+    ax.set_ylabel("decision latency (ms, median, 1 env x 50 candidates)")
+    ax.set_title(joined([r["device"] for r in shown.values()]), fontsize=8)
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=6)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(RESULTS / "maze2d-latency.png", dpi=120)
     plt.close(fig)

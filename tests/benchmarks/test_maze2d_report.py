@@ -612,3 +612,31 @@ def _report_without_parts(bench) -> str:
         shutil.rmtree(folder)
     bench.write_report()
     return (bench.RESULTS / "maze2d.md").read_text()
+
+
+def test_the_score_figure_draws_the_headline_set_alone_with_and_without_candidates(bench):
+    head = "maze2d-medium-v1-goal_inpainting"
+    other = "maze2d-medium-v1-goal_inpainting-teacher30000"
+    _put(bench, f"{head}-ctm-2", _evaluation("ctm", 2, 150.0, 150, 900.0))
+    _put(bench, f"{head}-ctm-1", _evaluation("ctm", 1, 160.0, 150, 900.0))
+    _put(bench, f"{head}-diffusion-20", _evaluation("diffusion", 20, 155.0, 30, 9000.0))
+    one = {"candidates": 1}
+    _put(bench, f"{head}-diffusion-5-n1", _evaluation("diffusion", 5, 60.0, 150, 900.0) | one)
+    _put(bench, f"{head}-diffusion-1-n1", _evaluation("diffusion", 1, 140.0, 150, 900.0) | one)
+    reseeded = _evaluation("diffusion", 2, 1.0, 150, 900.0) | one | {"seed": 1000}
+    _put(bench, f"{head}-diffusion-2-n1-seed1000", reseeded)  # not the sweep's start seeds
+    for steps in (1, 2):  # a set evaluated at two settings, not the headline: tables only
+        _put(bench, f"{other}-ctm-{steps}", _evaluation("ctm", steps, 10.0, 150, 900.0))
+    all_results, _ = bench.collect()
+    series = bench._score_series(all_results, {head})
+    assert series["maze2d-umaze-v1"] == [] and series["maze2d-large-v1"] == []
+    assert series["maze2d-medium-v1"] == [
+        ("CTP, 50 candidates (ours)", "ctm", "-", [(1, 160.0, 2.0), (2, 150.0, 2.0)]),
+        ("diffusion (Heun), 50 candidates (ours)", "diffusion", "-", [(20, 155.0, 2.0)]),
+        (
+            "diffusion (Heun), one candidate (ours)",
+            "diffusion",
+            "--",
+            [(1, 140.0, 2.0), (5, 60.0, 2.0)],
+        ),
+    ]

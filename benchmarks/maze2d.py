@@ -22,12 +22,14 @@ today's settings where there is one (found by its config.json), else its folder 
 An evaluation re-run from other start seeds (`--seed N`, written to
 `<run>-<evaluation>-seed<N>.json`: the same checkpoints on episodes that no setting was picked
 on) or in bf16 (`ctp evaluate --precision bf16`, `<run>-<evaluation>-bf16.json`) is reported
-beside the first.
+beside the first, and so is a latency race run on another machine (`--race-only --latency-tag
+TAG`: the committed sets raced alone, no data or training, to `<run>-latency-<TAG>.json`).
 
     python benchmarks/maze2d.py --mazes umaze --preset cpu
     python benchmarks/maze2d.py --mazes medium --paths goal_arrivals --evals ctm-1
     python benchmarks/maze2d.py --mazes medium --paths joined --evals ctm-1 ctm-2
     python benchmarks/maze2d.py --mazes large --evals ctm-1 --seed 1000 --no-latency
+    python benchmarks/maze2d.py --race-only --latency-tag amd-epyc --latency-rounds 20
     python benchmarks/maze2d.py --report-only
 """
 
@@ -225,7 +227,7 @@ def run_maze(env_id: str, args) -> None:
     run_dir = CHECKPOINTS / name
     train(cfg, dataset, run_dir, progress=True)
     OUT.mkdir(parents=True, exist_ok=True)
-    race = OUT / f"{name}-latency.json"
+    race = race_path(name, args.latency_tag)
     if args.latency and (args.rerun_latency or not race.is_file()):
         _write(race, json.dumps(latency_race(env_id, run_dir, args), indent=2))
     write_report()
@@ -250,6 +252,35 @@ def run_maze(env_id: str, args) -> None:
             shutil.copy(png, RESULTS / f"{name}-ctp-1.png")
         write_report()
         print(f"{name} {evaluation}: {r['normalized_score']}", flush=True)
+
+
+def race_set(env_id: str, args) -> None:
+    """`--race-only`: the latency race of the committed set trained as `args` would train it,
+    written to `race_path(set, --latency-tag)` (an existing race is kept unless --rerun-latency)."""
+    cfg = run_config(args.preset, env_id, args.paths)
+    name = trained_set(cfg, env_id, args.paths)
+    if name is None:
+        raise SystemExit(
+            f"{env_id}: no committed set in {CHECKPOINTS} trains as --preset {args.preset}"
+        )
+    race = race_path(name, args.latency_tag)
+    if args.rerun_latency or not race.is_file():
+        _write(race, json.dumps(latency_race(env_id, CHECKPOINTS / name, args), indent=2))
+
+
+def race_path(name: str, tag: str = "") -> Path:
+    """results/maze2d/<name>-latency.json, or <name>-latency-<tag>.json: the race of another
+    machine, kept beside the first (`--latency-tag`)."""
+    if tag and not re.fullmatch(r"[a-z0-9]+(-[a-z0-9]+)*", tag):
+        raise SystemExit(f"--latency-tag {tag!r}: use lower-case letters, digits and dashes")
+    return OUT / f"{name}-latency{f'-{tag}' if tag else ''}.json"
+
+
+def _races(name: str) -> list[dict]:
+    """`name`'s latency races: the untagged one first, then the tagged ones by tag."""
+    tagged = sorted(OUT.glob(f"{name}-latency-*.json"))
+    paths = [p for p in [race_path(name), *tagged] if p.is_file()]
+    return [json.loads(p.read_text()) for p in paths]
 
 
 def latency_race(env_id: str, run_dir: Path, args) -> dict:
@@ -387,7 +418,7 @@ def preset_sets() -> dict[str, str]:
 
 def collect() -> tuple[dict, dict]:
     """Every evaluation and latency race on disk, keyed by run name (`run_name`):
-    ({run: [results in PLAN order]}, {run: race})."""
+    ({run: [results in PLAN order]}, {run: [races in `_races` order]})."""
     evaluations, races = {}, {}
     for paths in RUNS:
         for env_id in MAZES.values():
@@ -402,9 +433,8 @@ def collect() -> tuple[dict, dict]:
                 rows = _first_evaluations(name)
                 if rows:
                     evaluations[name] = rows
-                race = OUT / f"{name}-latency.json"
-                if race.is_file():
-                    races[name] = json.loads(race.read_text())
+                if found := _races(name):
+                    races[name] = found
     return evaluations, races
 
 
@@ -626,7 +656,7 @@ def write_report() -> None:
     ]
     lines += _unfinished()
     lines += ["", "## Latency, 1 environment x 50 candidates", ""]
-    for name, race in races.items():
+    for name, race in _each_race(races):
         for precision, r in _precisions(race):
             lat = r["latency_ms"]
             lines.append(
@@ -896,7 +926,7 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
             )
         if name in timed:
             out += _eval_time_targets(name, ctp)
-    for name, race in races.items():
+    for name, race in _each_race(races):
         for precision, r in _precisions(race):
             ratio, ceiling = r["ratio_20_over_1"], r["ratio_ceiling"]
             ctp_ms = r["latency_ms"]["ctm-1"]["median_ms"]
@@ -905,7 +935,8 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
                 f"- {_label(name)}, {precision}: latency ratio {ratio:.1f}x{_ratio_spread(r)} "
                 "(target >= 30x and "
                 f">= 90 % of {ceiling:.1f}x: {_verdict(ratio >= need, need - ratio, 'x')}); "
-                f"CTP-1 {ctp_ms:.1f} ms (target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')})"
+                f"CTP-1 {ctp_ms:.1f} ms (target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')}); "
+                f"{race['device']}, commit {race['git_commit'][:7]}"
             )
     return out
 
@@ -1118,6 +1149,11 @@ def _ratio_spread(r: dict) -> str:
     return "" if q is None else f", rounds' quartiles {q['q25']:.1f}-{q['q75']:.1f}x"
 
 
+def _each_race(races: dict) -> list[tuple[str, dict]]:
+    """[(run, race)] over every race of every run in `races` ({run: [races]})."""
+    return [(name, race) for name, found in races.items() for race in found]
+
+
 def _precisions(race: dict) -> list[tuple[str, dict]]:
     """[(precision, measurements)] of one latency race: fp32, then bf16 autocast, fp32 with
     torch.compile and fp32 on two threads where measured."""
@@ -1244,27 +1280,35 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    shown = {n: r for n, r in races.items() if n in headline} or races  # the rest: in the tables
-    single = len({_env(n) for n in shown}) == len(shown)  # one race per maze: name the maze only
-    for name, race in shown.items():
-        for (precision, r), style in zip(_precisions(race), ("-", "--", ":"), strict=False):
+    shown = _each_race(
+        {n: r for n, r in races.items() if n in headline} or races
+    )  # the rest: tables
+    single = len({_env(n) for n, _ in shown}) == len({n for n, _ in shown})  # name the maze only
+    machines = sorted({race["device"] for _, race in shown})
+    for name, race in shown:
+        # one machine: a line style per precision; more: a line style per machine, fp32 only
+        styles = (
+            ("-", "--", ":") if len(machines) == 1 else ("-:"[machines.index(race["device"]) % 2],)
+        )
+        for (precision, r), style in zip(_precisions(race), styles, strict=False):
             lat = r["latency_ms"]
             for sampler, marker in markers.items():
                 xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
                 ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
                 which = _env(name) if single else f"{_env(name)} {_short(name)}"
+                where = f", {race['device']}" if len(machines) > 1 else ""
                 ax.plot(
                     xs,
                     ys,
                     style,
                     marker=marker,
-                    label=f"{which}, {precision}: {SAMPLER_NAMES[sampler]}",
+                    label=f"{which}{where}, {precision}: {SAMPLER_NAMES[sampler]}",
                 )
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("steps (CTM jumps or Heun steps K)")
     ax.set_ylabel("decision latency (ms, median, 1 env x 50 candidates)")
-    ax.set_title(joined([r["device"] for r in shown.values()]), fontsize=8)
+    ax.set_title(joined(machines), fontsize=8)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     fig.tight_layout()
@@ -1296,6 +1340,16 @@ def main() -> None:
     parser.add_argument("--no-latency", dest="latency", action="store_false")
     parser.add_argument("--rerun-latency", action="store_true", help="replace a measured race")
     parser.add_argument(
+        "--latency-tag",
+        default="",
+        help="write the race to <set>-latency-<tag>.json, beside the races of other machines",
+    )
+    parser.add_argument(
+        "--race-only",
+        action="store_true",
+        help="race the committed sets of --mazes and stop: no data, no training, no evaluations",
+    )
+    parser.add_argument(
         "--latency-threads", type=int, default=0, help="torch threads for the race (0: as trained)"
     )
     parser.add_argument(
@@ -1326,7 +1380,10 @@ def main() -> None:
     git_commit()  # pin the commit this process's code comes from
     # One thread: on the 2-core machines measured here two threads run 3.5x slower.
     torch.set_num_threads(int(os.environ.get("CTP_THREADS", "1")))
-    if not args.report_only:
+    if args.race_only:
+        for maze in args.mazes:
+            race_set(MAZES[maze], args)
+    elif not args.report_only:
         for maze in args.mazes:
             run_maze(MAZES[maze], args)
     write_report()

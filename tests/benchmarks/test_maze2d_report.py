@@ -346,6 +346,7 @@ def test_the_script_evaluates_the_set_trained_as_it_trains_and_names_reseeded_ru
         data_dir=tmp_path,
         latency=False,
         rerun_latency=False,
+        latency_tag="",
         evals=["ctm-1"],
         episodes=150,
         expensive_episodes=30,
@@ -640,3 +641,50 @@ def test_the_score_figure_draws_the_headline_set_alone_with_and_without_candidat
             [(1, 140.0, 2.0), (5, 60.0, 2.0)],
         ),
     ]
+
+
+def test_a_race_on_another_machine_sits_beside_the_first_with_its_own_verdicts(bench, monkeypatch):
+    import argparse
+
+    config = json.loads(bench.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting").to_json())
+    chosen = "maze2d-umaze-v1-goal_inpainting-teacher10000-id20000-idnoise0.02"
+    (bench.CHECKPOINTS / chosen).mkdir(parents=True)
+    (bench.CHECKPOINTS / chosen / "config.json").write_text(
+        json.dumps({"config": config, "created": {}})
+    )
+    _put(bench, f"{chosen}-latency", _race(ctp_ms=14.0, d20_ms=490.0, c=0.05))
+    raced = []
+
+    def fake_race(env_id, run_dir, args):
+        raced.append((env_id, Path(run_dir).name))
+        return _race(ctp_ms=30.0, d20_ms=1080.0, c=0.05) | {"device": "AMD EPYC (1 threads)"}
+
+    monkeypatch.setattr(bench, "latency_race", fake_race)
+    args = argparse.Namespace(
+        preset="cpu", paths="goal_inpainting", latency_tag="amd", rerun_latency=False
+    )
+    bench.race_set("maze2d-umaze-v1", args)
+    bench.race_set("maze2d-umaze-v1", args)  # the file is there: not raced again
+    assert raced == [("maze2d-umaze-v1", chosen)]
+    first = json.loads((bench.OUT / f"{chosen}-latency.json").read_text())
+    assert first["latency_ms"]["ctm-1"]["median_ms"] == 14.0  # the first race is kept
+    assert json.loads((bench.OUT / f"{chosen}-latency-amd.json").read_text())["device"] == (
+        "AMD EPYC (1 threads)"
+    )
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    assert (
+        "fp32: latency ratio 35.0x (target >= 30x and >= 90 % of 37.2x: met); CTP-1 14.0 ms (target <= 15 ms: met); CPU, commit abcdef0"
+        in md
+    )
+    assert (
+        "fp32: latency ratio 36.0x (target >= 30x and >= 90 % of 37.2x: met); CTP-1 30.0 ms (target <= 15 ms: missed by 15.0 ms); AMD EPYC (1 threads), commit abcdef0"
+        in md
+    )
+    assert "CTP-1 30.0 ms, diffusion-20 1080.0 ms, ratio 36.0x" in md
+    report = json.loads((bench.RESULTS / "maze2d.json").read_text())
+    assert [r["device"] for r in report["latency"][chosen]] == ["CPU", "AMD EPYC (1 threads)"]
+    with pytest.raises(SystemExit, match="--latency-tag 'AMD EPYC'"):
+        bench.race_path(chosen, "AMD EPYC")
+    with pytest.raises(SystemExit, match="maze2d-large-v1: no committed set"):
+        bench.race_set("maze2d-large-v1", args)

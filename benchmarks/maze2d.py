@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import functools
 import hashlib
+import itertools
 import json
 import os
 import re
@@ -1228,7 +1229,8 @@ def _score_series(all_results: dict, headline: set[str]) -> dict[str, list[tuple
 def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     """maze2d-score.png: per maze, the `_score_series` curves and the paper's CTP and Diffuser
     scores as labelled reference lines; maze2d-latency.png: decision latency against steps from
-    the headline sets' latency races (every race if none has one). Log x-axis. The other sets
+    the headline sets' latency races (every race if none has one), coloured by sampler, marked
+    by set, styled by machine and precision. Log x-axes. The other sets
     are in the tables only."""
     import matplotlib
 
@@ -1279,38 +1281,50 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     fig.savefig(RESULTS / "maze2d-score.png", dpi=120)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    shown = _each_race(
-        {n: r for n, r in races.items() if n in headline} or races
-    )  # the rest: tables
+    fig, ax = plt.subplots(figsize=(8, 5))
+    shown = _each_race({n: r for n, r in races.items() if n in headline} or races)  # rest: tables
     single = len({_env(n) for n, _ in shown}) == len({n for n, _ in shown})  # name the maze only
     machines = sorted({race["device"] for _, race in shown})
+    # colour: sampler; marker: checkpoint set; line style: machine and precision
+    sets = list(dict.fromkeys(name for name, _ in shown))
+    set_markers = dict(zip(sets, itertools.cycle("o^sDvP"), strict=False))
+    kinds = list(
+        dict.fromkeys(f"{race['device']}, {p}" for _, race in shown for p, _ in _precisions(race))
+    )
+    kind_styles = dict(zip(kinds, itertools.cycle(["-", ":", "--", "-."]), strict=False))
     for name, race in shown:
-        # one machine: a line style per precision; more: a line style per machine, fp32 only
-        styles = (
-            ("-", "--", ":") if len(machines) == 1 else ("-:"[machines.index(race["device"]) % 2],)
-        )
-        for (precision, r), style in zip(_precisions(race), styles, strict=False):
+        for precision, r in _precisions(race):
             lat = r["latency_ms"]
-            for sampler, marker in markers.items():
+            for sampler in SAMPLER_NAMES:
                 xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
                 ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
-                which = _env(name) if single else f"{_env(name)} {_short(name)}"
-                where = f", {race['device']}" if len(machines) > 1 else ""
-                ax.plot(
-                    xs,
-                    ys,
-                    style,
-                    marker=marker,
-                    label=f"{which}{where}, {precision}: {SAMPLER_NAMES[sampler]}",
-                )
+                style = kind_styles[f"{race['device']}, {precision}"]
+                ax.plot(xs, ys, style, marker=set_markers[name], color=colors[sampler], mfc="none")
+    from matplotlib.lines import Line2D
+
+    proxies = [Line2D([], [], color=colors[k], label=v) for k, v in SAMPLER_NAMES.items()]
+    proxies += [
+        Line2D(
+            [],
+            [],
+            color="black",
+            marker=m,
+            linestyle="none",
+            mfc="none",
+            label=_env(n) if single else f"{_env(n)} {_short(n)}",
+        )
+        for n, m in set_markers.items()
+    ]
+    proxies += [
+        Line2D([], [], color="grey", linestyle=st, label=k) for k, st in kind_styles.items()
+    ]
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("steps (CTM jumps or Heun steps K)")
     ax.set_ylabel("decision latency (ms, median, 1 env x 50 candidates)")
     ax.set_title(joined(machines), fontsize=8)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7)
+    if shown:
+        ax.legend(handles=proxies, fontsize=7)
     fig.tight_layout()
     fig.savefig(RESULTS / "maze2d-latency.png", dpi=120)
     plt.close(fig)

@@ -1230,12 +1230,12 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     """maze2d-score.png: per maze, the `_score_series` curves and the paper's CTP and Diffuser
     scores as labelled reference lines; maze2d-latency.png: decision latency against steps from
     the headline sets' latency races (every race if none has one), coloured by sampler, marked
-    by set, styled by machine and precision. Log x-axes. The other sets
-    are in the tables only."""
+    by set, styled by machine and precision. Log x-axes. The other sets are in the tables only."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     from ctp.eval.resume import joined
 
@@ -1300,8 +1300,6 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
                 ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
                 style = kind_styles[f"{race['device']}, {precision}"]
                 ax.plot(xs, ys, style, marker=set_markers[name], color=colors[sampler], mfc="none")
-    from matplotlib.lines import Line2D
-
     proxies = [Line2D([], [], color=colors[k], label=v) for k, v in SAMPLER_NAMES.items()]
     proxies += [
         Line2D(

@@ -1206,24 +1206,40 @@ SAMPLER_NAMES = {"ctm": "CTP", "diffusion": "diffusion (Heun)"}
 def _score_series(all_results: dict, headline: set[str]) -> dict[str, list[tuple]]:
     """{maze: [(label, sampler, linestyle, [(steps, mean, stderr), ...]), ...]}: the score
     figure's curves, the headline set's only, by sampler, with 50 candidates (solid) and with
-    one on the first start seeds (dashed)."""
+    one on the first start seeds (dashed). Where some evaluations ran fewer episodes (n), they
+    are a dotted curve of their own, beside every longer one's first n episodes (the same start
+    seeds), never joined to the full ones."""
     series = {env_id: [] for env_id in MAZES.values()}
     for name in sorted(n for n in headline if _env(n) in series):
         for results, what, style in (
             (all_results.get(name, []), "50 candidates (ours)", "-"),
             (list(_one_candidate_sweep(name).values()), "one candidate (ours)", "--"),
         ):
-            for sampler, sampler_name in SAMPLER_NAMES.items():
-                rows = sorted(
-                    (r for r in results if r["sampler"] == sampler), key=lambda r: r["steps"]
-                )
-                points = [
-                    (r["steps"], r["normalized_score"]["mean"], r["normalized_score"]["stderr"])
-                    for r in rows
-                ]
-                if points:
-                    series[_env(name)].append((f"{sampler_name}, {what}", sampler, style, points))
+            counts = sorted({r["episodes"] for r in results}, reverse=True)
+            for n in counts:
+                for sampler, sampler_name in SAMPLER_NAMES.items():
+                    rows = sorted(
+                        (r for r in results if r["sampler"] == sampler and r["episodes"] >= n),
+                        key=lambda r: r["steps"],
+                    )
+                    if n == counts[0]:
+                        points = [
+                            (r["steps"], *(r["normalized_score"][k] for k in ("mean", "stderr")))
+                            for r in rows
+                        ]
+                        label, line = f"{sampler_name}, {what}", style
+                    else:
+                        points = [(r["steps"], *_first_n(r, n)) for r in rows]
+                        label, line = f"{sampler_name}, {what}, first {n} episodes", ":"
+                    if points:
+                        series[_env(name)].append((label, sampler, line, points))
     return series
+
+
+def _first_n(r: dict, n: int) -> tuple[float, float]:
+    """Mean and standard error of an evaluation's first n episode scores."""
+    scores = np.asarray(r["episode_scores"][:n], dtype=float)
+    return float(scores.mean()), float(scores.std(ddof=1) / np.sqrt(n))
 
 
 def _plots(all_results: dict, races: dict, headline: set[str]) -> None:

@@ -615,11 +615,13 @@ def _report_without_parts(bench) -> str:
     return (bench.RESULTS / "maze2d.md").read_text()
 
 
-def test_the_score_figure_draws_the_headline_set_alone_with_and_without_candidates(bench):
+def test_the_score_figure_draws_the_headline_set_alone_and_shorter_runs_apart(bench):
     head = "maze2d-medium-v1-goal_inpainting"
     other = "maze2d-medium-v1-goal_inpainting-teacher30000"
     _put(bench, f"{head}-ctm-2", _evaluation("ctm", 2, 150.0, 150, 900.0))
-    _put(bench, f"{head}-ctm-1", _evaluation("ctm", 1, 160.0, 150, 900.0))
+    ctp_1 = _evaluation("ctm", 1, 160.0, 150, 900.0)
+    ctp_1["episode_scores"] = [150.0, 170.0] * 15 + [160.0] * 120  # first 30: 160.0 ± 1.86
+    _put(bench, f"{head}-ctm-1", ctp_1)
     _put(bench, f"{head}-diffusion-20", _evaluation("diffusion", 20, 155.0, 30, 9000.0))
     one = {"candidates": 1}
     _put(bench, f"{head}-diffusion-5-n1", _evaluation("diffusion", 5, 60.0, 150, 900.0) | one)
@@ -633,7 +635,18 @@ def test_the_score_figure_draws_the_headline_set_alone_with_and_without_candidat
     assert series["maze2d-umaze-v1"] == [] and series["maze2d-large-v1"] == []
     assert series["maze2d-medium-v1"] == [
         ("CTP, 50 candidates (ours)", "ctm", "-", [(1, 160.0, 2.0), (2, 150.0, 2.0)]),
-        ("diffusion (Heun), 50 candidates (ours)", "diffusion", "-", [(20, 155.0, 2.0)]),
+        (  # diffusion K = 20 ran 30 episodes: drawn apart, beside CTP's first 30
+            "CTP, 50 candidates (ours), first 30 episodes",
+            "ctm",
+            ":",
+            [(1, 160.0, pytest.approx(10 / np.sqrt(29))), (2, 150.0, 0.0)],
+        ),
+        (
+            "diffusion (Heun), 50 candidates (ours), first 30 episodes",
+            "diffusion",
+            ":",
+            [(20, 155.0, 0.0)],
+        ),
         (
             "diffusion (Heun), one candidate (ours)",
             "diffusion",

@@ -205,6 +205,40 @@ def checked_maze_runs(parser, args, checkpoints: Path) -> str:
     return env_id
 
 
+def maze_runs_parser(description: str, starts: int, steps: int) -> argparse.ArgumentParser:
+    """The command line of a script that measures `--runs` of one `--maze` into one JSON per
+    maze (maze2d_hold.py, maze2d_tracking.py): --maze, --runs, --starts, --steps, --report-only."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--maze", choices=list(MAZES))
+    parser.add_argument(
+        "--runs", nargs="+", default=[], help="run folders in benchmarks/checkpoints"
+    )
+    parser.add_argument("--starts", type=int, default=starts)
+    parser.add_argument("--steps", type=int, default=steps)
+    parser.add_argument("--report-only", action="store_true")
+    return parser
+
+
+def maze_sections(out: Path, head, columns: list[str], rows) -> list[str]:
+    """A report section per maze JSON under `out`: the maze, `head(r)` with the command, commit,
+    machine and date that wrote it, and a table of `columns`, a row per cell list of `rows(r)`."""
+    lines = []
+    for path in sorted(out.glob("*.json")):
+        r = json.loads(path.read_text())
+        lines += [
+            f"## {r['env']}",
+            "",
+            f"{head(r)}; `{r['command']}` at {r['git_commit'][:7]}, {r['device']}, "
+            f"{r['date'][:10]}.",
+            "",
+            "| " + " | ".join(columns) + " |",
+            "|" + "---|" * len(columns),
+            *("| " + " | ".join(cells) + " |" for cells in rows(r)),
+            "",
+        ]
+    return lines
+
+
 def _write(path: Path, text: str) -> None:
     """Write through a temporary file, so that a reader (another benchmark process) never sees
     half a file."""

@@ -14,10 +14,9 @@ benchmarks/results/maze2d-hold/, the table in benchmarks/results/maze2d-hold.md.
 
 from __future__ import annotations
 
-import argparse
 import json
 
-from maze2d import CHECKPOINTS, MAZES, RESULTS, _write, checked_maze_runs
+from maze2d import CHECKPOINTS, RESULTS, _write, checked_maze_runs, maze_runs_parser, maze_sections
 
 OUT = RESULTS / "maze2d-hold"
 REPORT = RESULTS / "maze2d-hold.md"
@@ -92,36 +91,21 @@ def write_report() -> None:
         "decisions (the disc's radius is 0.5).",
         "",
     ]
-    for path in sorted(OUT.glob("*.json")):
-        r = json.loads(path.read_text())
-        lines += [
-            f"## {r['env']}",
-            "",
-            f"{r['starts']} starts, {r['steps']} steps; `{r['command']}` at "
-            f"{r['git_commit'][:7]}, {r['device']}, {r['date'][:10]}.",
-            "",
-            "| set | controller | hold | s_(k+M) from the goal: chosen / mean / nearest |",
-            "|---|---|---|---|",
-        ]
-        for name, row in r["rows"].items():
-            for label, m in row.items():
-                lines.append(
-                    f"| `{name}` | {label} | {m['hold']:.3f} ± {m['hold_se']:.3f} | "
-                    f"{_distances(m)} |"
-                )
-        lines.append("")
+    lines += maze_sections(
+        OUT,
+        lambda r: f"{r['starts']} starts, {r['steps']} steps",
+        ["set", "controller", "hold", "s_(k+M) from the goal: chosen / mean / nearest"],
+        lambda r: [
+            [f"`{name}`", label, f"{m['hold']:.3f} ± {m['hold_se']:.3f}", _distances(m)]
+            for name, row in r["rows"].items()
+            for label, m in row.items()
+        ],
+    )
     _write(REPORT, "\n".join(lines))
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--maze", choices=list(MAZES))
-    parser.add_argument(
-        "--runs", nargs="+", default=[], help="run folders in benchmarks/checkpoints"
-    )
-    parser.add_argument("--starts", type=int, default=20)
-    parser.add_argument("--steps", type=int, default=300)
-    parser.add_argument("--report-only", action="store_true")
+    parser = maze_runs_parser(__doc__.split("\n\n")[0], starts=20, steps=300)
     args = parser.parse_args()
     if not args.report_only:
         env_id = checked_maze_runs(parser, args, CHECKPOINTS)

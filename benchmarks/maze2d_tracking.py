@@ -13,11 +13,10 @@ the table in benchmarks/results/maze2d-tracking.md.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-from maze2d import CHECKPOINTS, MAZES, RESULTS, _write, checked_maze_runs
+from maze2d import CHECKPOINTS, RESULTS, _write, checked_maze_runs, maze_runs_parser, maze_sections
 
 OUT = RESULTS / "maze2d-tracking"
 REPORT = RESULTS / "maze2d-tracking.md"
@@ -68,6 +67,11 @@ def measure(env_id: str, runs: list[str], data_dir: Path, starts: int, steps: in
     }
 
 
+def _setup(r: dict) -> str:
+    first = next(iter(r["rows"].values()))["none"]
+    return f"{first['starts']} starts, {first['steps']} steps, M = {first['stride']}"
+
+
 def write_report() -> None:
     lines = [
         "# Maze2D: the inverse dynamics on driven paths",
@@ -79,38 +83,28 @@ def write_report() -> None:
         "of starts ending farther than 0.5. Noise: Gaussian, raw units, on every target.",
         "",
     ]
-    for path in sorted(OUT.glob("*.json")):
-        r = json.loads(path.read_text())
-        first = next(iter(r["rows"].values()))["none"]
-        lines += [
-            f"## {r['env']}",
-            "",
-            f"{first['starts']} starts, {first['steps']} steps, M = {first['stride']}; "
-            f"`{r['command']}` at {r['git_commit'][:7]}, {r['device']}, {r['date'][:10]}.",
-            "",
-            "| inverse dynamics | target noise | mean error | final error | lost |",
-            "|---|---|---|---|---|",
-        ]
-        for name, by_noise in r["rows"].items():
-            for label, m in by_noise.items():
-                lines.append(
-                    f"| {name} | {label} | {m['mean_error']:.4f} | {m['final_error']:.4f} | "
-                    f"{100 * m['lost']:.0f} % |"
-                )
-        lines.append("")
+    lines += maze_sections(
+        OUT,
+        _setup,
+        ["inverse dynamics", "target noise", "mean error", "final error", "lost"],
+        lambda r: [
+            [
+                name,
+                label,
+                f"{m['mean_error']:.4f}",
+                f"{m['final_error']:.4f}",
+                f"{100 * m['lost']:.0f} %",
+            ]
+            for name, by_noise in r["rows"].items()
+            for label, m in by_noise.items()
+        ],
+    )
     _write(REPORT, "\n".join(lines))
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--maze", choices=list(MAZES))
-    parser.add_argument(
-        "--runs", nargs="+", default=[], help="run folders in benchmarks/checkpoints"
-    )
-    parser.add_argument("--starts", type=int, default=200)
-    parser.add_argument("--steps", type=int, default=60)
+    parser = maze_runs_parser(__doc__.split("\n\n")[0], starts=200, steps=60)
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
-    parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
     if not args.report_only:
         env_id = checked_maze_runs(parser, args, CHECKPOINTS)

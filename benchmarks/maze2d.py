@@ -205,16 +205,20 @@ def checked_maze_runs(parser, args, checkpoints: Path) -> str:
     return env_id
 
 
-def maze_runs_parser(description: str, starts: int, steps: int) -> argparse.ArgumentParser:
-    """The command line of a script that measures `--runs` of one `--maze` into one JSON per
-    maze (maze2d_hold.py, maze2d_tracking.py): --maze, --runs, --starts, --steps, --report-only."""
+def maze_runs_parser(
+    description: str, starts: int | None, steps: int | None
+) -> argparse.ArgumentParser:
+    """The command line of a script that measures `--runs` of one `--maze` (maze2d_hold.py,
+    maze2d_tracking.py, maze2d_starts.py): --maze, --runs, --report-only, and --starts and
+    --steps with these defaults where they are given."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--maze", choices=list(MAZES))
     parser.add_argument(
         "--runs", nargs="+", default=[], help="run folders in benchmarks/checkpoints"
     )
-    parser.add_argument("--starts", type=int, default=starts)
-    parser.add_argument("--steps", type=int, default=steps)
+    for flag, default in (("--starts", starts), ("--steps", steps)):
+        if default is not None:
+            parser.add_argument(flag, type=int, default=default)
     parser.add_argument("--report-only", action="store_true")
     return parser
 

@@ -66,6 +66,38 @@ def test_same_actions_give_same_positions_as_gymnasium_robotics(maze):
     ref.close()
 
 
+def test_cell_distances_count_moves_along_the_u():
+    # U-Maze's free cells, row-major: (1,1) G (1,2) (1,3) / (2,3) / (3,1) (3,2) (3,3): a path of 7
+    layout = MAZES["umaze"]
+    goal = layout.cell_index(layout.goal_cell)
+    assert [tuple(c) for c in layout.free_cells] == [
+        (1, 1),
+        (1, 2),
+        (1, 3),
+        (2, 3),
+        (3, 1),
+        (3, 2),
+        (3, 3),
+    ]
+    assert layout.cell_distances[goal].tolist() == [0, 1, 2, 3, 6, 5, 4]
+    assert not layout.cell_distances.flags.writeable
+
+
+@pytest.mark.parametrize("maze", ["medium", "large"])
+def test_cell_distances_are_symmetric_and_obey_the_triangle_inequality(maze):
+    dist = MAZES[maze].cell_distances
+    cells = MAZES[maze].free_cells
+    assert (dist == dist.T).all() and (np.diag(dist) == 0).all() and (dist > 0).sum() > 0
+    neighbours = np.abs(cells[:, None, :] - cells[None, :, :]).sum(-1) == 1  # (K, K)
+    assert (dist[neighbours] == 1).all()
+    # d(a, c) <= d(a, b) + d(b, c) for every b, and equality for some neighbour b of c != a
+    assert (dist[:, None, :] <= dist[:, :, None] + dist[None, :, :]).all()
+    for a in range(len(cells)):
+        for c in range(len(cells)):
+            if a != c:
+                assert (dist[a, neighbours[c]] == dist[a, c] - 1).any()
+
+
 def test_frame_conversions_are_inverse_and_match_cell_centres():
     layout = MAZES["medium"]
     state = np.random.default_rng(0).normal(size=(7, 4))

@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections import deque
 from pathlib import Path
 
 import mujoco
@@ -74,20 +73,11 @@ def next_cell_table(layout: MazeLayout) -> np.ndarray:
     cells = layout.free_cells
     index = {(int(r), int(c)): k for k, (r, c) in enumerate(cells)}
     moves = ((-1, 0), (1, 0), (0, -1), (0, 1))
+    dist = layout.cell_distances  # (K, K), symmetric
+    if (dist < 0).any():
+        raise CTPError(f"maze {layout.name!r}: not every free cell is reachable")
     table = np.empty((len(cells), len(cells)), dtype=np.int64)
-    for target, (tr, tc) in enumerate(cells):
-        dist = {target: 0}
-        queue = deque([(int(tr), int(tc))])
-        while queue:
-            r, c = queue.popleft()
-            here = index[(r, c)]
-            for dr, dc in moves:
-                there = index.get((r + dr, c + dc))
-                if there is not None and there not in dist:
-                    dist[there] = dist[here] + 1
-                    queue.append((r + dr, c + dc))
-        if len(dist) != len(cells):
-            raise CTPError(f"maze {layout.name!r}: not every free cell is reachable")
+    for target in range(len(cells)):
         for cell, (r, c) in enumerate(cells):
             if cell == target:
                 table[target, cell] = target
@@ -95,7 +85,8 @@ def next_cell_table(layout: MazeLayout) -> np.ndarray:
             table[target, cell] = next(
                 index[(r + dr, c + dc)]
                 for dr, dc in moves
-                if dist.get(index.get((r + dr, c + dc), -1), -1) == dist[cell] - 1
+                if (r + dr, c + dc) in index
+                and dist[target, index[(r + dr, c + dc)]] == dist[target, cell] - 1
             )
     return table
 

@@ -24,6 +24,7 @@ import json
 import math
 import os
 import warnings
+from collections import deque
 from dataclasses import dataclass
 from functools import cached_property, partial
 from typing import Any, ClassVar
@@ -87,6 +88,32 @@ class MazeLayout(GridRows):
     def free_cells(self) -> np.ndarray:
         """(K, 2) int64, (row, col) of every empty-or-goal cell, in row-major order."""
         return np.argwhere(~self.walls)
+
+    @cached_property
+    def cell_distances(self) -> np.ndarray:
+        """(K, K) int64 over the K `free_cells`: the number of 4-connected moves on a shortest
+        path between two free cells (breadth-first search from each); -1 where none exists."""
+        cells = self.free_cells
+        index = {(int(r), int(c)): k for k, (r, c) in enumerate(cells)}
+        dist = np.full((len(cells), len(cells)), -1, dtype=np.int64)
+        for source, (sr, sc) in enumerate(cells):
+            dist[source, source] = 0
+            queue = deque([(int(sr), int(sc))])
+            while queue:
+                r, c = queue.popleft()
+                here = dist[source, index[(r, c)]]
+                for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                    there = index.get((r + dr, c + dc))
+                    if there is not None and dist[source, there] < 0:
+                        dist[source, there] = here + 1
+                        queue.append((r + dr, c + dc))
+        dist.flags.writeable = False  # cached: shared by every caller
+        return dist
+
+    def cell_index(self, cell: tuple[int, int]) -> int:
+        """The position of free cell (row, col) in `free_cells`."""
+        (found,) = np.flatnonzero((self.free_cells == np.asarray(cell)).all(axis=1))
+        return int(found)
 
     def cell_centers(self) -> np.ndarray:
         """(H, W, 2) float64, the geometric centre of every cell in D4RL's frame, (i-0.2, j-0.2)."""

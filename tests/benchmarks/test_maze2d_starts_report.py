@@ -1,0 +1,115 @@
+"""benchmarks/maze2d_starts.py: the data's pace, the bands, the report and the refusals."""
+
+from __future__ import annotations
+
+import json
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ctp.envs.maze2d import MAZES
+
+
+@pytest.fixture
+def bench(tmp_path, monkeypatch, load_benchmark):
+    module = load_benchmark("maze2d_starts.py")
+    maze2d = sys.modules["maze2d"]  # the sibling the script reads evaluations through
+    monkeypatch.setattr(maze2d, "OUT", tmp_path / "maze2d")
+    monkeypatch.setattr(module, "OUT", tmp_path / "maze2d-starts")
+    monkeypatch.setattr(module, "REPORT", tmp_path / "maze2d-starts.md")
+    monkeypatch.setattr(module, "CHECKPOINTS", tmp_path / "checkpoints")
+    (tmp_path / "maze2d").mkdir()
+    return module
+
+
+def _episode(start: tuple[int, int], end: tuple[int, int], length: int):
+    """An episode of `length` states from the centre of cell `start` to that of `end`."""
+    obs = np.zeros((length, 4))
+    obs[:, :2] = np.array(start) - 0.2  # D4RL frame: cell (i, j) is centred at (i-0.2, j-0.2)
+    obs[-1, :2] = np.array(end) - 0.2
+    return SimpleNamespace(observations=obs)
+
+
+def test_data_pace_is_the_median_length_per_cell_distance(bench):
+    layout = MAZES["umaze"]  # (1,1) -> (1,3): 2 moves; (1,1) -> (3,1): 6 moves round the U
+    episodes = [_episode((1, 1), (1, 3), 50 + i) for i in range(12)]  # median 55.5
+    episodes += [_episode((1, 1), (3, 1), 120) for _ in range(10)]
+    episodes += [_episode((1, 1), (1, 2), 7) for _ in range(3)]  # too few at d = 1
+    episodes += [_episode((1, 1), (3, 1), 9999)]  # the last, cut by the end of the data
+    paces, per_cell = bench.data_pace(layout, episodes)
+    assert paces == {2: 55.5, 6: 120.0}
+    assert per_cell == pytest.approx(
+        np.median([(50 + i) / 2 for i in range(12)] + [20.0] * 10 + [7.0] * 3)
+    )
+    assert bench.pace_of(paces, per_cell, 6) == 120.0
+    assert bench.pace_of(paces, per_cell, 4) == 4 * per_cell
+
+
+def _run(scores, firsts) -> dict:
+    n = len(scores)
+    return {
+        "sampler": "ctm",
+        "steps": 1,
+        "candidates": 50,
+        "seed": 0,
+        "episodes": n,
+        "normalized_score": {"mean": float(np.mean(scores)), "stderr": 1.0},
+        "episode_scores": scores,
+        "episode_successes": [f is not None for f in firsts],
+        "episode_first_reward_steps": firsts,
+    }
+
+
+def test_bands_report_and_provenance(bench, tmp_path, umaze_dataset, monkeypatch):
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "maze2d-umaze-v1.hdf5").symlink_to(umaze_dataset)
+    name = "maze2d-umaze-v1-x"
+    run = _run([100.0, 0.0, 50.0, 150.0], [60, None, 30, 0])
+    (tmp_path / "maze2d" / f"{name}-ctm-1.json").write_text(json.dumps(run))
+    result = bench.measure("maze2d-umaze-v1", name, data)
+    d = np.array(result["start_distances"])
+    assert len(d) == 4 and set(d) <= set(range(7))
+    (row,) = result["rows"].values()
+    assert list(result["rows"]) == ["CTP 1, N = 50"]
+    everything = row["all"]
+    assert everything["episodes"] == 4 and everything["success"] == 0.75
+    assert everything["score"] == 75.0 and everything["first_arrival"] == 30.0
+    assert sum(m["episodes"] for band, m in row.items() if band != "all") == 4
+    paces = {int(k): v for k, v in result["data_pace_steps"].items()}
+    per_cell = result["data_steps_per_cell"]
+    far = [
+        (f, x)
+        for f, x in zip(run["episode_first_reward_steps"], d, strict=True)
+        if f is not None and x > 0
+    ]
+    expected = np.median([f / bench.pace_of(paces, per_cell, int(x)) for f, x in far])
+    assert everything["pace"] == (pytest.approx(expected) if far else None)
+    assert {"git_commit", "device", "date", "command"} <= set(result)
+    bench.OUT.mkdir()
+    (bench.OUT / f"{name}.json").write_text(json.dumps(result))
+    bench.write_report()
+    md = bench.REPORT.read_text()
+    assert "## maze2d-umaze-v1" in md and f"set `{name}`" in md
+    assert "| CTP 1, N = 50 | all | 4 | 75 % | 75.0 |" in md
+
+
+def test_refuses_a_missing_dataset_and_a_set_without_evaluations(
+    bench, tmp_path, umaze_dataset, monkeypatch, capsys
+):
+    run = "maze2d-umaze-v1-x"
+    (tmp_path / "checkpoints" / run).mkdir(parents=True)
+    (tmp_path / "checkpoints" / run / "config.json").write_text("{}")
+    argv = ["maze2d_starts.py", "--maze", "umaze", "--runs", run, "--data-dir", str(tmp_path)]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit) as exc:
+        bench.main()
+    assert exc.value.code == 2
+    assert f"{tmp_path / 'maze2d-umaze-v1.hdf5'} not found" in capsys.readouterr().err
+    assert not bench.REPORT.exists()
+    (tmp_path / "maze2d-umaze-v1.hdf5").symlink_to(umaze_dataset)
+    with pytest.raises(SystemExit, match=f"{run}: no evaluation from seed 0"):
+        bench.main()
+    assert not bench.REPORT.exists()

@@ -9,8 +9,12 @@ score, a yardstick of how fast the data moves, not a bound (a planner can cut co
 controller's waypoints do not). The starts are the evaluations' own (episode i resets with seed
 i). For each evaluation of the set (50 candidates; one candidate on the same seeds), per band of
 distances: episodes, success, score, the data-pace score of the same starts, the median first
-arrival and the median pace (first arrival / L(d), 1.0 the data's speed). One JSON per maze
-under benchmarks/results/maze2d-starts/, the tables in benchmarks/results/maze2d-starts.md.
+arrival and the median pace (first arrival / L(d), 1.0 the data's speed). For the settings of
+at most `--plan-nfe` network evaluations a decision, each episode's first decision is planned
+again as the evaluation drew it (its noise seed, the same candidates and critic): the step at
+which the chosen plan first enters the goal cell (jump index x M), and how much later the
+agent really arrived. One JSON per set under benchmarks/results/maze2d-starts/, the tables in
+benchmarks/results/maze2d-starts.md.
 
     python benchmarks/maze2d_starts.py --maze large --data-dir data
     python benchmarks/maze2d_starts.py --report-only
@@ -61,42 +65,75 @@ def pace_of(paces: dict[int, float], per_cell: float, d: int) -> float:
     return paces.get(d, d * per_cell)
 
 
-def start_distances(env_id: str, seeds: int) -> list[int]:
-    """Cells from each evaluation start (env.reset(seed=s), s = 0 .. seeds-1) to the goal."""
-    from ctp.envs.maze2d import MAZE_OF_TASK, MAZES
+def goal_distances(layout, q: np.ndarray) -> np.ndarray:
+    """(...,) cells from each D4RL-frame position q (..., 2) to the goal cell; -1 in a wall."""
+    goal = layout.cell_distances[layout.cell_index(layout.goal_cell)]  # (K,)
+    lookup = np.full(layout.walls.shape, -1, dtype=np.int64)  # (H, W)
+    lookup[tuple(layout.free_cells.T)] = goal
+    cells = np.clip(layout.cell_of(q), 0, np.array(layout.walls.shape) - 1)  # (..., 2)
+    return lookup[cells[..., 0], cells[..., 1]]
+
+
+def starts(env_id: str, seeds: int) -> np.ndarray:
+    """(seeds, obs_dim): the evaluation starts, env.reset(seed=s) for s = 0 .. seeds-1."""
     from ctp.envs.registry import get_task
 
-    layout = MAZES[MAZE_OF_TASK[env_id]]
-    goal = layout.cell_index(layout.goal_cell)
     env = get_task(env_id).make_env()
-    out = []
-    for s in range(seeds):
-        obs, _ = env.reset(seed=s)
-        out.append(
-            int(layout.cell_distances[goal, layout.cell_index(tuple(layout.cell_of(obs[:2])))])
-        )
+    out = np.stack([env.reset(seed=s)[0] for s in range(seeds)])
     env.close()
     return out
+
+
+def first_plans(models, r: dict, observations: np.ndarray) -> np.ndarray:
+    """(n, H, D) raw states: episode i's first chosen plan as evaluation r drew it (its
+    sampler, steps and candidates, noise seed noise_seed(seed, i, 0))."""
+    from ctp.eval.rollout import noise_seed
+    from ctp.planning.planner import Planner
+
+    planner = Planner(models, sampler=r["sampler"], steps=r["steps"], candidates=r["candidates"])
+    return np.stack(
+        [
+            planner.plan(obs[None], seeds=[noise_seed(r["seed"], i, 0)]).plans[0]
+            for i, obs in enumerate(observations)
+        ]
+    )
+
+
+def planned_arrival(layout, plan: np.ndarray, stride: int) -> int | None:
+    """The env step (jump index x M) at which a plan (H, D) first enters the goal cell."""
+    inside = np.flatnonzero(goal_distances(layout, plan[:, :2]) == 0)
+    return int(inside[0]) * stride if len(inside) else None
 
 
 def _score(returns: np.ndarray, task) -> np.ndarray:
     return 100 * (returns - task.ref_min_score) / (task.ref_max_score - task.ref_min_score)
 
 
-def _summary(idx: np.ndarray, r: dict, d: np.ndarray, pace: np.ndarray, ceiling: np.ndarray):
-    """One band's row: the episodes idx of evaluation r."""
+def _median(x: np.ndarray) -> float | None:
+    return float(np.median(x)) if len(x) else None
+
+
+def _summary(idx, r: dict, d, pace, ceiling, planned: list | None) -> dict:
+    """One band's row: the episodes idx of evaluation r; d, pace and ceiling per start (n,)."""
     first = np.array([r["episode_first_reward_steps"][i] for i in idx], dtype=object)
     arrived = np.array([f is not None for f in first], dtype=bool)
     steps = first[arrived].astype(float)
     far = d[idx][arrived] > 0
-    return {
+    row = {
         "episodes": len(idx),
         "success": float(np.mean([r["episode_successes"][i] for i in idx])),
         "score": float(np.mean([r["episode_scores"][i] for i in idx])),
         "data_pace_score": float(ceiling[idx].mean()),
         "first_arrival": float(np.median(steps)) if arrived.any() else None,
-        "pace": float(np.median(steps[far] / pace[idx][arrived][far])) if far.any() else None,
+        "pace": _median(steps[far] / pace[idx][arrived][far]),
     }
+    if planned is not None:
+        plan = np.array([planned[i] for i in idx], dtype=object)
+        ok = (d[idx] > 0) & np.array([p is not None and p > 0 for p in plan])
+        both = ok & arrived
+        row["planned_arrival"] = _median(plan[ok].astype(float))
+        row["arrival_over_planned"] = _median(first[both].astype(float) / plan[both].astype(float))
+    return row
 
 
 def _label(r: dict) -> str:
@@ -104,11 +141,12 @@ def _label(r: dict) -> str:
     return f"{what} {r['steps']}, N = {r.get('candidates', 50)}"
 
 
-def measure(env_id: str, name: str, data_dir: Path) -> dict:
+def measure(env_id: str, name: str, data_dir: Path, plan_nfe: int = 3) -> dict:
     """The set's evaluations by start distance, and the data's pace, as one JSON object."""
     from ctp.data.loading import load_dataset
     from ctp.envs.maze2d import MAZE_OF_TASK, MAZES
     from ctp.envs.registry import get_task
+    from ctp.models import load_run
     from ctp.provenance import provenance
 
     task, layout = get_task(env_id), MAZES[MAZE_OF_TASK[env_id]]
@@ -122,18 +160,25 @@ def measure(env_id: str, name: str, data_dir: Path) -> dict:
     ]
     if not runs:
         raise SystemExit(f"{name}: no evaluation from seed 0 in benchmarks/results/maze2d/")
-    d = np.array(start_distances(env_id, max(r["episodes"] for r in runs)))  # (n,)
+    observations = starts(env_id, max(r["episodes"] for r in runs))  # (n, obs_dim)
+    d = goal_distances(layout, observations[:, :2])  # (n,)
+    models = load_run(CHECKPOINTS / name) if (CHECKPOINTS / name).is_dir() else None
     pace = np.array([pace_of(paces, per_cell, int(x)) for x in d])  # (n,)
     ceiling = _score(task.max_episode_steps - pace * (d > 0), task)  # (n,)
     rows = {}
     for r in runs:
-        n = r["episodes"]
+        n, r = r["episodes"], {"candidates": 50, "seed": 0} | r
+        planned = None
+        if models is not None and r["nfe_per_decision"] <= plan_nfe:
+            stride = models.config.data.stride
+            plans = first_plans(models, r, observations[:n])  # (n, H, D)
+            planned = [planned_arrival(layout, plan, stride) for plan in plans]
         bands = {
-            f"{lo}-{hi}" if hi < 99 else f"{lo}+": _summary(idx, r, d, pace, ceiling)
+            f"{lo}-{hi}" if hi < 99 else f"{lo}+": _summary(idx, r, d, pace, ceiling, planned)
             for lo, hi in BANDS
             if len(idx := np.flatnonzero((d[:n] >= lo) & (d[:n] <= hi)))
         }
-        rows[_label(r)] = {"all": _summary(np.arange(n), r, d, pace, ceiling), **bands}
+        rows[_label(r)] = {"all": _summary(np.arange(n), r, d, pace, ceiling, planned), **bands}
     return {
         "env": env_id,
         "set": name,
@@ -141,6 +186,7 @@ def measure(env_id: str, name: str, data_dir: Path) -> dict:
         "data_steps_per_cell": per_cell,
         "data_pace_steps": {str(k): v for k, v in sorted(paces.items())},
         "start_distances": d.tolist(),
+        "plan_nfe": plan_nfe,
         "rows": rows,
         **provenance(),
     }
@@ -168,7 +214,10 @@ def write_report() -> None:
         "that arrives as fast as the dataset's controller moves (its median episode length per",
         "cell distance) and stays, on the same starts: how fast the data moves, not a bound.",
         "*Pace*: median first arrival over the data's time for that distance (1.00 = the data's",
-        "speed, below it faster), over the episodes that arrive from another cell.",
+        "speed, below it faster), over the episodes that arrive from another cell. *Planned*:",
+        "median step at which the first decision's chosen plan enters the goal cell (settings of",
+        "at most the file's `plan_nfe` network evaluations a decision; '-' for the others);",
+        "*arrived / planned*: median of the real first arrival over it.",
         "",
     ]
     lines += maze_sections(
@@ -183,6 +232,8 @@ def write_report() -> None:
             "data pace",
             "first arrival",
             "pace",
+            "planned",
+            "arrived / planned",
         ],
         lambda r: [
             [
@@ -194,6 +245,8 @@ def write_report() -> None:
                 f"{m['data_pace_score']:.1f}",
                 _cell(m["first_arrival"], ".0f"),
                 _cell(m["pace"], ".2f"),
+                _cell(m.get("planned_arrival"), ".0f"),
+                _cell(m.get("arrival_over_planned"), ".2f"),
             ]
             for label, row in r["rows"].items()
             for band, m in row.items()
@@ -205,6 +258,9 @@ def write_report() -> None:
 def main() -> None:
     parser = maze_runs_parser(__doc__.split("\n\n")[0], starts=None, steps=None)
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
+    parser.add_argument(
+        "--plan-nfe", type=int, default=3, help="replan first decisions up to this NFE"
+    )
     args = parser.parse_args()
     if not args.report_only:
         env_id = checked_maze_runs(parser, args, CHECKPOINTS)
@@ -216,7 +272,7 @@ def main() -> None:
             parser.error(f"{path} not found: `ctp data generate {env_id} --out {path}`")
         OUT.mkdir(parents=True, exist_ok=True)
         for name in names:
-            result = measure(env_id, name, args.data_dir)
+            result = measure(env_id, name, args.data_dir, args.plan_nfe)
             _write(OUT / f"{name}.json", json.dumps(result, indent=2))
     write_report()
 

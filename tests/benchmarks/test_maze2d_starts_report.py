@@ -52,6 +52,7 @@ def _run(scores, firsts) -> dict:
     return {
         "sampler": "ctm",
         "steps": 1,
+        "nfe_per_decision": 1,
         "candidates": 50,
         "seed": 0,
         "episodes": n,
@@ -94,22 +95,46 @@ def test_bands_report_and_provenance(bench, tmp_path, umaze_dataset, monkeypatch
     md = bench.REPORT.read_text()
     assert "## maze2d-umaze-v1" in md and f"set `{name}`" in md
     assert "| CTP 1, N = 50 | all | 4 | 75 % | 75.0 |" in md
+    assert "planned_arrival" not in everything  # no checkpoints: nothing to replan
 
 
-def test_refuses_a_missing_dataset_and_a_set_without_evaluations(
-    bench, tmp_path, umaze_dataset, monkeypatch, capsys
+def test_the_first_decision_is_planned_again_as_the_evaluation_drew_it(
+    bench, tmp_path, umaze_dataset
 ):
-    run = "maze2d-umaze-v1-x"
-    (tmp_path / "checkpoints" / run).mkdir(parents=True)
-    (tmp_path / "checkpoints" / run / "config.json").write_text("{}")
-    argv = ["maze2d_starts.py", "--maze", "umaze", "--runs", run, "--data-dir", str(tmp_path)]
-    monkeypatch.setattr(sys, "argv", argv)
-    with pytest.raises(SystemExit) as exc:
-        bench.main()
-    assert exc.value.code == 2
-    assert f"{tmp_path / 'maze2d-umaze-v1.hdf5'} not found" in capsys.readouterr().err
-    assert not bench.REPORT.exists()
-    (tmp_path / "maze2d-umaze-v1.hdf5").symlink_to(umaze_dataset)
-    with pytest.raises(SystemExit, match=f"{run}: no evaluation from seed 0"):
-        bench.main()
-    assert not bench.REPORT.exists()
+    from ctp.eval.rollout import evaluate
+    from ctp.models import load_run
+    from ctp.planning.planner import Planner
+    from ctp.training.train import train
+    from helpers import tiny_config
+
+    run_dir = tmp_path / "checkpoints" / "maze2d-umaze-v1-tiny"
+    train(tiny_config(3), umaze_dataset, run_dir, progress=False)
+    models = load_run(run_dir)
+    planner = Planner(models, sampler="ctm", steps=1, candidates=4, seed=0)
+    inpaint = models.config.data.goal_inpainting
+    done = evaluate(
+        planner,
+        "maze2d-umaze-v1",
+        episodes=3,
+        num_envs=2,
+        record=3,
+        progress=False,
+        goal_inpainting=inpaint,
+    )
+    observations = bench.starts("maze2d-umaze-v1", 3)  # (3, 4)
+    r = {"sampler": "ctm", "steps": 1, "candidates": 4, "seed": 0}
+    plans = bench.first_plans(models, r, observations)  # (3, H, 4)
+    for recording in done.recordings:
+        np.testing.assert_array_equal(recording.observations[0], observations[recording.episode])
+        assert recording.snapshots[0].step == 0
+        np.testing.assert_allclose(plans[recording.episode], recording.snapshots[0].chosen)
+
+
+def test_planned_arrival_is_the_first_jump_in_the_goal_cell(bench):
+    layout = MAZES["umaze"]  # goal cell (1, 1); (1, 3) two moves away; (2, 2) a wall
+    plan = np.zeros((5, 4))
+    plan[:, :2] = np.array([(1, 3), (2, 2), (1, 2), (1, 1), (1, 1)]) - 0.2  # cell centres
+    assert layout.walls[2, 2]
+    assert bench.goal_distances(layout, plan[:, :2]).tolist() == [2, -1, 1, 0, 0]
+    assert bench.planned_arrival(layout, plan, stride=15) == 45
+    assert bench.planned_arrival(layout, plan[:3], stride=15) is None

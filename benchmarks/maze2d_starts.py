@@ -13,7 +13,9 @@ arrival and the median pace (first arrival / L(d), 1.0 the data's speed). For th
 at most `--plan-nfe` network evaluations a decision, each episode's first decision is planned
 again as the evaluation drew it (its noise seed, the same candidates and critic): the step at
 which the chosen plan first enters the goal cell (jump index x M), and how much later the
-agent really arrived. One JSON per set under benchmarks/results/maze2d-starts/, the tables in
+agent really arrived; and that plan driven open loop by the inverse dynamics, with no
+replanning (ctp.eval.tracking.follow_plans): whether and when the ball enters the goal disc,
+and how far it is from the plan at the jump boundaries. One JSON per set under benchmarks/results/maze2d-starts/, the tables in
 benchmarks/results/maze2d-starts.md.
 
     python benchmarks/maze2d_starts.py --maze large --data-dir data
@@ -113,7 +115,7 @@ def _median(x: np.ndarray) -> float | None:
     return float(np.median(x)) if len(x) else None
 
 
-def _summary(idx, r: dict, d, pace, ceiling, planned: list | None) -> dict:
+def _summary(idx, r: dict, d, pace, ceiling, planned: dict | None) -> dict:
     """One band's row: the episodes idx of evaluation r; d, pace and ceiling per start (n,)."""
     first = np.array([r["episode_first_reward_steps"][i] for i in idx], dtype=object)
     arrived = np.array([f is not None for f in first], dtype=bool)
@@ -128,11 +130,18 @@ def _summary(idx, r: dict, d, pace, ceiling, planned: list | None) -> dict:
         "pace": _median(steps[far] / pace[idx][arrived][far]),
     }
     if planned is not None:
-        plan = np.array([planned[i] for i in idx], dtype=object)
+        plan = np.array([planned["planned"][i] for i in idx], dtype=object)
         ok = (d[idx] > 0) & np.array([p is not None and p > 0 for p in plan])
         both = ok & arrived
         row["planned_arrival"] = _median(plan[ok].astype(float))
         row["arrival_over_planned"] = _median(first[both].astype(float) / plan[both].astype(float))
+        far = d[idx] > 0
+        followed = np.array([planned["arrival"][i] for i in idx], dtype=object)[far]
+        reached = np.array([f is not None for f in followed], dtype=bool)
+        off = [planned["off_plan"][i] for i in idx[far] if planned["off_plan"][i] is not None]
+        row["open_loop_arrives"] = float(reached.mean()) if far.any() else None
+        row["open_loop_arrival"] = _median(followed[reached].astype(float))
+        row["off_plan"] = float(np.mean(off)) if off else None
     return row
 
 
@@ -144,8 +153,9 @@ def _label(r: dict) -> str:
 def measure(env_id: str, name: str, data_dir: Path, plan_nfe: int = 3) -> dict:
     """The set's evaluations by start distance, and the data's pace, as one JSON object."""
     from ctp.data.loading import load_dataset
-    from ctp.envs.maze2d import MAZE_OF_TASK, MAZES
+    from ctp.envs.maze2d import GOAL_RADIUS, MAZE_OF_TASK, MAZES
     from ctp.envs.registry import get_task
+    from ctp.eval.tracking import follow_plans, inverse_dynamics_act
     from ctp.models import load_run
     from ctp.provenance import provenance
 
@@ -172,7 +182,17 @@ def measure(env_id: str, name: str, data_dir: Path, plan_nfe: int = 3) -> dict:
         if models is not None and r["nfe_per_decision"] <= plan_nfe:
             stride = models.config.data.stride
             plans = first_plans(models, r, observations[:n])  # (n, H, D)
-            planned = [planned_arrival(layout, plan, stride) for plan in plans]
+            planned = follow_plans(
+                task.make_env,
+                range(n),
+                plans,
+                inverse_dynamics_act(models),
+                stride=stride,
+                goal=layout.goal,
+                radius=GOAL_RADIUS,
+                max_steps=task.max_episode_steps,
+            )
+            planned["planned"] = [planned_arrival(layout, plan, stride) for plan in plans]
         bands = {
             f"{lo}-{hi}" if hi < 99 else f"{lo}+": _summary(idx, r, d, pace, ceiling, planned)
             for lo, hi in BANDS
@@ -196,6 +216,10 @@ def _cell(x, fmt: str) -> str:
     return "-" if x is None else format(x, fmt)
 
 
+def _percent(x) -> str:
+    return "-" if x is None else f"{100 * x:.0f} %"
+
+
 def _head(r: dict) -> str:
     d = np.asarray(r["start_distances"])
     return (
@@ -217,7 +241,10 @@ def write_report() -> None:
         "speed, below it faster), over the episodes that arrive from another cell. *Planned*:",
         "median step at which the first decision's chosen plan enters the goal cell (settings of",
         "at most the file's `plan_nfe` network evaluations a decision; '-' for the others);",
-        "*arrived / planned*: median of the real first arrival over it.",
+        "*arrived / planned*: median of the real first arrival over it. *Open loop*: that",
+        "plan driven by the inverse dynamics with no replanning, a = h(s, next plan state):",
+        "share of the starts (from another cell) whose ball enters the goal disc, and the median",
+        "step it does; *off plan*: the ball's mean distance from the plan at the jump boundaries.",
         "",
     ]
     lines += maze_sections(
@@ -234,6 +261,9 @@ def write_report() -> None:
             "pace",
             "planned",
             "arrived / planned",
+            "open loop arrives",
+            "open loop arrival",
+            "off plan",
         ],
         lambda r: [
             [
@@ -247,6 +277,9 @@ def write_report() -> None:
                 _cell(m["pace"], ".2f"),
                 _cell(m.get("planned_arrival"), ".0f"),
                 _cell(m.get("arrival_over_planned"), ".2f"),
+                _percent(m.get("open_loop_arrives")),
+                _cell(m.get("open_loop_arrival"), ".0f"),
+                _cell(m.get("off_plan"), ".2f"),
             ]
             for label, row in r["rows"].items()
             for band, m in row.items()

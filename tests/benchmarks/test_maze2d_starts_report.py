@@ -128,6 +128,23 @@ def test_the_first_decision_is_planned_again_as_the_evaluation_drew_it(
         np.testing.assert_array_equal(recording.observations[0], observations[recording.episode])
         assert recording.snapshots[0].step == 0
         np.testing.assert_allclose(plans[recording.episode], recording.snapshots[0].chosen)
+    # through measure: the same first plans, their promised arrival and their open-loop drive
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "maze2d-umaze-v1.hdf5").symlink_to(umaze_dataset)
+    firsts = [f or None for f in done.first_rewards]
+    evaluation = _run(list(done.normalized_scores), firsts) | {"candidates": 4}
+    (tmp_path / "maze2d" / f"{run_dir.name}-ctm-1.json").write_text(json.dumps(evaluation))
+    result = bench.measure("maze2d-umaze-v1", run_dir.name, data, plan_nfe=1)
+    everything = result["rows"]["CTP 1, N = 4"]["all"]
+    far = [i for i in range(3) if result["start_distances"][i] > 0]
+    stride = models.config.data.stride
+    promised = [bench.planned_arrival(MAZES["umaze"], plans[i], stride) for i in far]
+    promised = [p for p in promised if p]
+    assert everything["planned_arrival"] == (float(np.median(promised)) if promised else None)
+    assert {"open_loop_arrives", "open_loop_arrival", "off_plan"} <= set(everything)
+    if far:
+        assert 0.0 <= everything["open_loop_arrives"] <= 1.0 and everything["off_plan"] >= 0.0
 
 
 def test_planned_arrival_is_the_first_jump_in_the_goal_cell(bench):

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from ctp.data.loading import load_dataset
+from ctp.envs.maze2d import MAZES
 from ctp.envs.registry import get_task
 from ctp.errors import CTPError
-from ctp.eval.tracking import inverse_dynamics_act, track, tracking_starts
+from ctp.eval.tracking import follow_plans, inverse_dynamics_act, track, tracking_starts
 from helpers import tiny_models
 
 STEPS, STRIDE = 20, 15
@@ -78,3 +79,93 @@ def test_the_runs_inverse_dynamics_gives_bounded_actions():
     a = act(s, s + 0.5)
     assert a.shape == (2, 2) and (np.abs(a) <= 1.0).all()
     assert not np.allclose(a[0], a[1])
+
+
+def _driven(seed: int, actions: np.ndarray) -> list[np.ndarray]:
+    """The states (T + 1) of U-Maze driven from env.reset(seed) with `actions` (T, 2)."""
+    env = get_task("maze2d-umaze-v1").make_env()
+    states = [env.reset(seed=seed)[0]]
+    states += [env.step(a)[0] for a in actions]
+    env.close()
+    return states
+
+
+def test_following_a_driven_plan_with_its_own_actions_stays_on_it_and_arrives_with_it():
+    umaze, stride, T = MAZES["umaze"], 5, 60
+    goal = umaze.goal
+    env = get_task("maze2d-umaze-v1").make_env()
+    east = next(  # a start in the goal's row, east of it: heading west (-col) reaches the goal
+        s for s in range(100) if tuple(umaze.cell_of(env.reset(seed=s)[0][:2])) in {(1, 2), (1, 3)}
+    )
+    env.close()
+    actions = [np.tile([0.0, -1.0], (T, 1)), np.random.default_rng(0).uniform(-1, 1, (T, 2))]
+    seeds = [east, east + 1]  # two starts, so that no state is in both runs
+    runs = [_driven(seed, a) for seed, a in zip(seeds, actions, strict=True)]
+    plans = np.stack([np.stack(states[::stride]) for states in runs])  # (2, T / stride + 1, 4)
+
+    def replay(s, target):  # the driven actions, looked up by the exact state they were taken in
+        return np.stack(
+            [
+                next(
+                    a[t]
+                    for states, a in zip(runs, actions, strict=True)
+                    for t in range(T)
+                    if np.array_equal(states[t], x)
+                )
+                for x in s
+            ]
+        )
+
+    out = follow_plans(
+        get_task("maze2d-umaze-v1").make_env,
+        seeds,
+        plans,
+        replay,
+        stride=stride,
+        goal=goal,
+        radius=0.5,
+        max_steps=T,
+    )
+    inside = [
+        next((t for t in range(1, T + 1) if np.linalg.norm(states[t][:2] - goal) <= 0.5), None)
+        for states in runs
+    ]
+    assert out["arrival"] == inside and inside[0] is not None
+    assert out["off_plan"] == [pytest.approx(0.0, abs=1e-12)] * 2
+
+
+def test_follow_plans_refuses_a_stride_below_one():
+    with pytest.raises(CTPError, match="stride must be at least 1"):
+        follow_plans(
+            lambda: None,
+            [],
+            np.zeros((0, 2, 4)),
+            None,
+            stride=0,
+            goal=np.zeros(2),
+            radius=0.5,
+            max_steps=1,
+        )
+
+
+def test_follow_plans_targets_the_plan_m_steps_ahead_between_its_jump_states():
+    plan = np.arange(3, dtype=float)[:, None] * np.ones((3, 4))  # plan[j] = j: steps 0, 5, 10
+    seen = []
+
+    def record(s, target):
+        seen.append(float(target[0, 0]))
+        return np.zeros((len(s), 2))
+
+    out = follow_plans(
+        get_task("maze2d-umaze-v1").make_env,
+        [0],
+        plan[None],
+        record,
+        stride=5,
+        goal=np.array([100.0, 100.0]),  # never reached
+        radius=0.5,
+        max_steps=8,
+    )
+    # step t aims at the plan at step t + 5; past step 10 the last state
+    assert seen == pytest.approx([1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.0, 2.0])
+    assert out["arrival"] == [None] and out["off_plan"][0] > 0

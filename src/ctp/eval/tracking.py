@@ -10,6 +10,12 @@ path it was told to follow (||q_now - q_{k+j+1}|| after step j).
 
 Replaying the dataset's own actions from the same states must give zero error on data made by
 `ctp data generate` (the same simulator): `track(..., act=None)` is that check.
+
+`follow_plans` asks the other half: can the inverse dynamics drive a plan the planner made? From
+an evaluation start it drives one fixed plan with no replanning, its target always the plan M
+steps ahead as h was trained (a_t = h(s_t, p(t + M)), p the plan's jump states joined linearly
+in time), and records when the ball enters the goal disc and how far it is from the plan's
+state at each jump boundary.
 """
 
 from __future__ import annotations
@@ -122,3 +128,57 @@ def inverse_dynamics_act(models: Any) -> Act:
         return np.clip(actions.unnormalize(a), -1.0, 1.0)
 
     return act
+
+
+def follow_plans(
+    make_env: Callable[[], Any],
+    seeds: Sequence[int],
+    plans: np.ndarray,
+    act: Act,
+    *,
+    stride: int,
+    goal: np.ndarray,
+    radius: float,
+    max_steps: int,
+) -> dict[str, list]:
+    """Drive each plan open loop from its start, env.reset(seed=seeds[i]).
+
+    plans: (S, H, D) raw states, plans[i, 0] the start, plans[i, j] the state planned for step
+    jM. At step t the target is the plan at step t + M, between its jump states linearly (the
+    last state once past it), until the ball is within `radius` of `goal` (2,) or `max_steps`
+    have run. Returns per start: "arrival", the 1-based step of entering the goal
+    disc (None if never), and "off_plan", the mean distance from the ball to plan[i, j] at the
+    jump boundaries t = jM passed before stopping (None if none).
+    """
+    if stride < 1:
+        raise CTPError(f"stride must be at least 1, got {stride}")
+    S, H = plans.shape[:2]
+    envs = [make_env() for _ in range(S)]
+    try:
+        s = np.stack([env.reset(seed=int(seed))[0] for env, seed in zip(envs, seeds, strict=True)])
+        arrival: list[int | None] = [None] * S
+        gaps: list[list[float]] = [[] for _ in range(S)]
+        live = np.ones(S, dtype=bool)
+        for t in range(max_steps):
+            rows = np.flatnonzero(live)  # (S_live,)
+            if len(rows) == 0:
+                break
+            j, frac = divmod(t + stride, stride)  # the plan at step t + M: jump j, then frac / M
+            lo, hi = plans[rows, min(j, H - 1)], plans[rows, min(j + 1, H - 1)]  # (S_live, D)
+            target = lo + (frac / stride) * (hi - lo)
+            a = np.asarray(act(s[rows], target))  # (S_live, A)
+            for k, i in enumerate(rows):
+                s[i] = envs[i].step(a[k])[0]
+                if (t + 1) % stride == 0 and (t + 1) // stride < H:
+                    gaps[i].append(
+                        float(np.linalg.norm(s[i, :2] - plans[i, (t + 1) // stride, :2]))
+                    )
+                if np.linalg.norm(s[i, :2] - goal) <= radius:
+                    arrival[i], live[i] = t + 1, False
+    finally:
+        for env in envs:
+            env.close()
+    return {
+        "arrival": arrival,
+        "off_plan": [float(np.mean(g)) if g else None for g in gaps],
+    }

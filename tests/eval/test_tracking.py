@@ -134,7 +134,17 @@ def test_following_a_driven_plan_with_its_own_actions_stays_on_it_and_arrives_wi
     assert out["off_plan"] == [pytest.approx(0.0, abs=1e-12)] * 2
 
 
-def test_follow_plans_refuses_a_stride_below_one():
+def test_follow_plans_refuses_a_stride_below_one_and_drives_no_plan_to_nothing():
+    assert follow_plans(
+        lambda: None,
+        [],
+        np.zeros((0, 2, 4)),
+        None,
+        stride=1,
+        goal=np.zeros(2),
+        radius=0.5,
+        max_steps=1,
+    ) == {"arrival": [], "off_plan": []}
     with pytest.raises(CTPError, match="stride must be at least 1"):
         follow_plans(
             lambda: None,

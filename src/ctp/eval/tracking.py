@@ -146,13 +146,15 @@ def follow_plans(
     plans: (S, H, D) raw states, plans[i, 0] the start, plans[i, j] the state planned for step
     jM. At step t the target is the plan at step t + M, between its jump states linearly (the
     last state once past it), until the ball is within `radius` of `goal` (2,) or `max_steps`
-    have run. Returns per start: "arrival", the 1-based step of entering the goal
-    disc (None if never), and "off_plan", the mean distance from the ball to plan[i, j] at the
-    jump boundaries t = jM passed before stopping (None if none).
+    have run. Returns per start: "arrival", the 1-based step of entering the goal disc (None if
+    never), and "off_plan", the mean distance from the ball to plan[i, j] at the jump
+    boundaries t = jM passed before stopping (None if none).
     """
     if stride < 1:
         raise CTPError(f"stride must be at least 1, got {stride}")
     S, H = plans.shape[:2]
+    if S == 0:
+        return {"arrival": [], "off_plan": []}
     envs = [make_env() for _ in range(S)]
     try:
         s = np.stack([env.reset(seed=int(seed))[0] for env, seed in zip(envs, seeds, strict=True)])

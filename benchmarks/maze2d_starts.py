@@ -15,8 +15,8 @@ again as the evaluation drew it (its noise seed, the same candidates and critic)
 which the chosen plan first enters the goal cell (jump index x M), and how much later the
 agent really arrived; and that plan driven open loop by the inverse dynamics, with no
 replanning (ctp.eval.tracking.follow_plans): whether and when the ball enters the goal disc,
-and how far it is from the plan at the jump boundaries. One JSON per set under benchmarks/results/maze2d-starts/, the tables in
-benchmarks/results/maze2d-starts.md.
+and how far it is from the plan at the jump boundaries. One JSON per set under
+benchmarks/results/maze2d-starts/, the tables in benchmarks/results/maze2d-starts.md.
 
     python benchmarks/maze2d_starts.py --maze large --data-dir data
     python benchmarks/maze2d_starts.py --report-only
@@ -135,11 +135,11 @@ def _summary(idx, r: dict, d, pace, ceiling, planned: dict | None) -> dict:
         both = ok & arrived
         row["planned_arrival"] = _median(plan[ok].astype(float))
         row["arrival_over_planned"] = _median(first[both].astype(float) / plan[both].astype(float))
-        far = d[idx] > 0
-        followed = np.array([planned["arrival"][i] for i in idx], dtype=object)[far]
+        moved = d[idx] > 0  # starts in another cell than the goal's
+        followed = np.array([planned["arrival"][i] for i in idx], dtype=object)[moved]
         reached = np.array([f is not None for f in followed], dtype=bool)
-        off = [planned["off_plan"][i] for i in idx[far] if planned["off_plan"][i] is not None]
-        row["open_loop_arrives"] = float(reached.mean()) if far.any() else None
+        off = [planned["off_plan"][i] for i in idx[moved] if planned["off_plan"][i] is not None]
+        row["open_loop_arrives"] = float(reached.mean()) if moved.any() else None
         row["open_loop_arrival"] = _median(followed[reached].astype(float))
         row["off_plan"] = float(np.mean(off)) if off else None
     return row
@@ -242,7 +242,7 @@ def write_report() -> None:
         "median step at which the first decision's chosen plan enters the goal cell (settings of",
         "at most the file's `plan_nfe` network evaluations a decision; '-' for the others);",
         "*arrived / planned*: median of the real first arrival over it. *Open loop*: that",
-        "plan driven by the inverse dynamics with no replanning, a = h(s, next plan state):",
+        "plan driven by the inverse dynamics with no replanning, a = h(s, the plan M steps on):",
         "share of the starts (from another cell) whose ball enters the goal disc, and the median",
         "step it does; *off plan*: the ball's mean distance from the plan at the jump boundaries.",
         "",

@@ -135,27 +135,15 @@ def test_following_a_driven_plan_with_its_own_actions_stays_on_it_and_arrives_wi
 
 
 def test_follow_plans_refuses_a_stride_below_one_and_drives_no_plan_to_nothing():
-    assert follow_plans(
-        lambda: None,
-        [],
-        np.zeros((0, 2, 4)),
-        None,
-        stride=1,
-        goal=np.zeros(2),
-        radius=0.5,
-        max_steps=1,
-    ) == {"arrival": [], "off_plan": []}
-    with pytest.raises(CTPError, match="stride must be at least 1"):
-        follow_plans(
-            lambda: None,
-            [],
-            np.zeros((0, 2, 4)),
-            None,
-            stride=0,
-            goal=np.zeros(2),
-            radius=0.5,
-            max_steps=1,
+    def drive(stride: int) -> dict:
+        none = np.zeros((0, 2, 4))  # no plans of 2 states
+        return follow_plans(
+            lambda: None, [], none, None, stride=stride, goal=np.zeros(2), radius=0.5, max_steps=1
         )
+
+    assert drive(1) == {"arrival": [], "off_plan": []}
+    with pytest.raises(CTPError, match="stride must be at least 1"):
+        drive(0)
 
 
 def test_follow_plans_targets_the_plan_m_steps_ahead_between_its_jump_states():

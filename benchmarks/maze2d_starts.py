@@ -107,10 +107,6 @@ def planned_arrival(layout, plan: np.ndarray, stride: int) -> int | None:
     return int(inside[0]) * stride if len(inside) else None
 
 
-def _score(returns: np.ndarray, task) -> np.ndarray:
-    return 100 * (returns - task.ref_min_score) / (task.ref_max_score - task.ref_min_score)
-
-
 def _median(x: np.ndarray) -> float | None:
     return float(np.median(x)) if len(x) else None
 
@@ -126,7 +122,7 @@ def _summary(idx, r: dict, d, pace, ceiling, planned: dict | None) -> dict:
         "success": float(np.mean([r["episode_successes"][i] for i in idx])),
         "score": float(np.mean([r["episode_scores"][i] for i in idx])),
         "data_pace_score": float(ceiling[idx].mean()),
-        "first_arrival": float(np.median(steps)) if arrived.any() else None,
+        "first_arrival": _median(steps),
         "pace": _median(steps[far] / pace[idx][arrived][far]),
     }
     if planned is not None:
@@ -174,7 +170,7 @@ def measure(env_id: str, name: str, data_dir: Path, plan_nfe: int = 3) -> dict:
     d = goal_distances(layout, observations[:, :2])  # (n,)
     models = load_run(CHECKPOINTS / name) if (CHECKPOINTS / name).is_dir() else None
     pace = np.array([pace_of(paces, per_cell, int(x)) for x in d])  # (n,)
-    ceiling = _score(task.max_episode_steps - pace * (d > 0), task)  # (n,)
+    ceiling = task.normalized_score(task.max_episode_steps - pace * (d > 0))  # (n,), D4RL's
     rows = {}
     for r in runs:
         n, r = r["episodes"], {"candidates": 50, "seed": 0} | r

@@ -327,8 +327,9 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
     timed in interleaved rounds (`race_latencies`), with --latency-threads torch threads (the
     provenance's device names how many); with --latency-bf16 the same again under bf16
     autocast, in the same run (key "bf16"), with --latency-compile in fp32 with every
-    denoiser under torch.compile (key "compiled"), and with --latency-two-threads in fp32 on
-    two torch threads, the issue's "2 CPU cores" (key "two_threads")."""
+    denoiser under torch.compile (key "compiled"), with --latency-two-threads in fp32 on two
+    torch threads, the issue's "2 CPU cores" (key "two_threads"), and with
+    --latency-compile-two-threads both at once (key "compiled_two_threads")."""
     from ctp.eval.latency import component_costs, race_latencies, round_ratios
     from ctp.models import load_run
     from ctp.planning.planner import Planner
@@ -381,6 +382,8 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
         provenance_ = provenance(args.device)  # its device names the threads of the first race
         if args.latency_two_threads:
             measured["two_threads"] = race(amp=False, num_threads=2)
+        if args.latency_compile_two_threads:
+            measured["compiled_two_threads"] = race(amp=False, compile=True, num_threads=2)
         return measured | provenance_
     finally:
         torch.set_num_threads(threads)
@@ -1195,7 +1198,7 @@ def _each_race(races: dict) -> list[tuple[str, dict]]:
 
 def _precisions(race: dict) -> list[tuple[str, dict]]:
     """[(precision, measurements)] of one latency race: fp32, then bf16 autocast, fp32 with
-    torch.compile and fp32 on two threads where measured."""
+    torch.compile, fp32 on two threads and both at once where measured."""
     out = [("fp32", race)]
     if "bf16" in race:
         out.append(("bf16 autocast", race["bf16"]))
@@ -1203,6 +1206,8 @@ def _precisions(race: dict) -> list[tuple[str, dict]]:
         out.append(("fp32, torch.compile", race["compiled"]))
     if "two_threads" in race:
         out.append(("fp32, 2 threads", race["two_threads"]))
+    if "compiled_two_threads" in race:
+        out.append(("fp32, torch.compile, 2 threads", race["compiled_two_threads"]))
     return out
 
 
@@ -1345,7 +1350,8 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     kinds = list(
         dict.fromkeys(f"{race['device']}, {p}" for _, race in shown for p, _ in _precisions(race))
     )
-    kind_styles = dict(zip(kinds, itertools.cycle(["-", ":", "--", "-."]), strict=False))
+    dashes = ["-", ":", "--", "-.", (0, (6, 2)), (0, (3, 1, 1, 1, 1, 1))]
+    kind_styles = dict(zip(kinds, itertools.cycle(dashes), strict=False))
     for name, race in shown:
         for precision, r in _precisions(race):
             lat = r["latency_ms"]
@@ -1353,7 +1359,14 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
                 xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
                 ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
                 style = kind_styles[f"{race['device']}, {precision}"]
-                ax.plot(xs, ys, style, marker=set_markers[name], color=colors[sampler], mfc="none")
+                ax.plot(
+                    xs,
+                    ys,
+                    linestyle=style,
+                    marker=set_markers[name],
+                    color=colors[sampler],
+                    mfc="none",
+                )
     proxies = [Line2D([], [], color=colors[k], label=v) for k, v in SAMPLER_NAMES.items()]
     proxies += [
         Line2D(
@@ -1435,6 +1448,11 @@ def main() -> None:
         "--latency-two-threads",
         action="store_true",
         help="also race in fp32 on two torch threads (the issue's 2 CPU cores)",
+    )
+    parser.add_argument(
+        "--latency-compile-two-threads",
+        action="store_true",
+        help="also race in fp32 with the denoisers under torch.compile on two torch threads",
     )
     parser.add_argument("--report-only", action="store_true", help="rewrite the report and stop")
     parser.add_argument("--device", default="cpu")

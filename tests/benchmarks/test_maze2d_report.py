@@ -142,7 +142,7 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert (bench.RESULTS / "maze2d-latency.png").stat().st_size > 0
 
 
-def test_a_met_latency_target_says_so_and_bf16_and_compiled_races_get_their_own_verdicts(bench):
+def test_a_met_latency_target_says_so_and_every_switch_s_race_gets_its_own_verdicts(bench):
     race = _race(ctp_ms=20.0, d20_ms=500.0, c=0.1)
     keys = ("latency_ms", "c", "ratio_20_over_1", "ratio_ceiling")
     race["bf16"] = {k: v for k, v in _race(ctp_ms=10.0, d20_ms=380.0, c=0.1).items() if k in keys}
@@ -152,6 +152,9 @@ def test_a_met_latency_target_says_so_and_bf16_and_compiled_races_get_their_own_
     race["two_threads"] = {
         k: v for k, v in _race(ctp_ms=8.0, d20_ms=248.0, c=0.05).items() if k in keys
     } | {"threads": 2, "ratio_rounds": {"q25": 29.0, "median": 31.0, "q75": 33.5}}
+    race["compiled_two_threads"] = {
+        k: v for k, v in _race(ctp_ms=16.0, d20_ms=560.0, c=0.05).items() if k in keys
+    } | {"threads": 2}
     _put(bench, "maze2d-medium-v1-latency", race)
     bench.write_report()
     md = (bench.RESULTS / "maze2d.md").read_text()
@@ -175,6 +178,10 @@ def test_a_met_latency_target_says_so_and_bf16_and_compiled_races_get_their_own_
         ">= 30x and >= 90 % of 37.2x: missed by 2.5x); CTP-1 8.0 ms (target <= 15 ms: met)" in md
     )
     assert f"{label}, fp32, 2 threads: CTP-1 8.0 ms, diffusion-20 248.0 ms, ratio 31.0x, " in md
+    assert (
+        f"{label}, fp32, torch.compile, 2 threads: latency ratio 35.0x (target >= 30x and >= 90 % "
+        "of 37.2x: met); CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms)" in md
+    )
     assert bench._verdict(False, 0.03, "x") == "missed by 0.03x"  # not "0.0x"
     assert bench._verdict(False, 0.06, "x") == "missed by 0.1x"
 

@@ -328,8 +328,10 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
     provenance's device names how many); with --latency-bf16 the same again under bf16
     autocast, in the same run (key "bf16"), with --latency-compile in fp32 with every
     denoiser under torch.compile (key "compiled"), with --latency-two-threads in fp32 on two
-    torch threads, the issue's "2 CPU cores" (key "two_threads"), and with
-    --latency-compile-two-threads both at once (key "compiled_two_threads")."""
+    torch threads, the issue's "2 CPU cores" (key "two_threads"), with
+    --latency-compile-two-threads both at once (key "compiled_two_threads"), and with
+    --latency-two-workers in fp32 on one torch thread each of two planner workers, the
+    candidates split between them (key "two_workers")."""
     from ctp.eval.latency import component_costs, race_latencies, round_ratios
     from ctp.models import load_run
     from ctp.planning.planner import Planner
@@ -342,7 +344,9 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
         # (1, obs_dim); a goal-inpainted run's planner inpaints the maze's goal itself
         obs = _make(env_id).reset(seed=0)[0][None].astype(np.float32)
 
-        def race(amp: bool, compile: bool = False, num_threads: int | None = None) -> dict:
+        def race(
+            amp: bool, compile: bool = False, num_threads: int | None = None, workers: int = 1
+        ) -> dict:
             if num_threads is not None:
                 torch.set_num_threads(num_threads)
 
@@ -355,6 +359,7 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
                     device=args.device,
                     amp=amp,
                     compile=compile,
+                    workers=workers,
                 )
 
             planners = {name: planner(*_split(name)) for name in PLAN}
@@ -368,6 +373,7 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
             return {
                 "latency_ms": rows,
                 "threads": torch.get_num_threads(),
+                "workers": workers,
                 "c": c,
                 "ratio_20_over_1": rows["diffusion-20"]["median_ms"] / rows["ctm-1"]["median_ms"],
                 "ratio_rounds": round_ratios(rows, "diffusion-20", "ctm-1"),
@@ -384,6 +390,8 @@ def latency_race(env_id: str, run_dir: Path, args) -> dict:
             measured["two_threads"] = race(amp=False, num_threads=2)
         if args.latency_compile_two_threads:
             measured["compiled_two_threads"] = race(amp=False, compile=True, num_threads=2)
+        if args.latency_two_workers:
+            measured["two_workers"] = race(amp=False, num_threads=1, workers=2)
         return measured | provenance_
     finally:
         torch.set_num_threads(threads)
@@ -1198,7 +1206,8 @@ def _each_race(races: dict) -> list[tuple[str, dict]]:
 
 def _precisions(race: dict) -> list[tuple[str, dict]]:
     """[(precision, measurements)] of one latency race: fp32, then bf16 autocast, fp32 with
-    torch.compile, fp32 on two threads and both at once where measured."""
+    torch.compile, fp32 on two threads, both at once, and fp32 on two planner workers where
+    measured."""
     out = [("fp32", race)]
     if "bf16" in race:
         out.append(("bf16 autocast", race["bf16"]))
@@ -1208,6 +1217,8 @@ def _precisions(race: dict) -> list[tuple[str, dict]]:
         out.append(("fp32, 2 threads", race["two_threads"]))
     if "compiled_two_threads" in race:
         out.append(("fp32, torch.compile, 2 threads", race["compiled_two_threads"]))
+    if "two_workers" in race:
+        out.append(("fp32, 2 workers x 1 thread", race["two_workers"]))
     return out
 
 
@@ -1453,6 +1464,12 @@ def main() -> None:
         "--latency-compile-two-threads",
         action="store_true",
         help="also race in fp32 with the denoisers under torch.compile on two torch threads",
+    )
+    parser.add_argument(
+        "--latency-two-workers",
+        action="store_true",
+        help="also race in fp32 with the candidates split between two planner workers of one "
+        "torch thread each (Planner(workers=2))",
     )
     parser.add_argument("--report-only", action="store_true", help="rewrite the report and stop")
     parser.add_argument("--device", default="cpu")

@@ -122,6 +122,8 @@ class Evaluate:
     """Planning arithmetic: auto is bf16 autocast on CUDA and fp32 on the CPU (bf16 pays there only with AMX)."""
     compile: bool = False
     """torch.compile the denoiser (any device; the first decisions wait for the compiler; a CPU needs a C++ compiler)."""
+    workers: int = 1
+    """CPU only: denoise each decision's candidates in this many row chunks on parallel threads (one torch thread each)."""
     out: Path | None = None
     """Results JSON (default: RUN_DIR/eval-<sampler>-<steps>.json); a PNG is written beside it."""
     plot: bool = True
@@ -263,6 +265,7 @@ def _evaluate(cmd: Evaluate) -> None:
         device=cmd.device,
         amp={"auto": None, "fp32": False, "bf16": True}[cmd.precision],
         compile=cmd.compile,
+        workers=cmd.workers,
         out=cmd.out,
         plot=cmd.plot,
         progress=cmd.progress,

@@ -25,6 +25,10 @@ class Condition:
         last = None if self.last is None else self.last.repeat_interleave(n, dim=0)
         return Condition(self.first.repeat_interleave(n, dim=0), last)
 
+    def rows(self, r: slice) -> Condition:
+        """The rows r of a batch's condition, as x[r] takes them of the plans."""
+        return Condition(self.first[r], None if self.last is None else self.last[r])
+
 
 def inpaint(x: Tensor, cond: Condition | None) -> Tensor:
     """x with the known states written in (out of place), shape (B, H, obs_dim)."""

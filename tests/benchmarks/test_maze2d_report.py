@@ -155,6 +155,9 @@ def test_a_met_latency_target_says_so_and_every_switch_s_race_gets_its_own_verdi
     race["compiled_two_threads"] = {
         k: v for k, v in _race(ctp_ms=16.0, d20_ms=560.0, c=0.05).items() if k in keys
     } | {"threads": 2}
+    race["two_workers"] = {
+        k: v for k, v in _race(ctp_ms=11.0, d20_ms=400.0, c=0.05).items() if k in keys
+    } | {"threads": 1, "workers": 2}
     _put(bench, "maze2d-medium-v1-latency", race)
     bench.write_report()
     md = (bench.RESULTS / "maze2d.md").read_text()
@@ -181,6 +184,10 @@ def test_a_met_latency_target_says_so_and_every_switch_s_race_gets_its_own_verdi
     assert (
         f"{label}, fp32, torch.compile, 2 threads: latency ratio 35.0x (target >= 30x and >= 90 % "
         "of 37.2x: met); CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms)" in md
+    )
+    assert (
+        f"{label}, fp32, 2 workers x 1 thread: latency ratio 36.4x (target >= 30x and >= 90 % "
+        "of 37.2x: met); CTP-1 11.0 ms (target <= 15 ms: met)" in md
     )
     assert bench._verdict(False, 0.03, "x") == "missed by 0.03x"  # not "0.0x"
     assert bench._verdict(False, 0.06, "x") == "missed by 0.1x"

@@ -207,3 +207,21 @@ def test_compile_without_a_cpp_compiler(capsys, tmp_path, umaze_dataset, monkeyp
     code, _, err = run_cli(capsys, *args, "--no-plot", "--no-progress")
     assert_one_line_error(code, err, "C++ compiler")
     assert not (run / "eval-ctm-1.json").exists()  # nothing written
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--workers", "0"], "workers must be at least 1"),
+        (["--workers", "2", "--compile"], "eager"),
+    ],
+)
+def test_bad_workers_are_one_line_errors(capsys, tmp_path, umaze_dataset, extra, message):
+    from ctp.training.train import train
+    from helpers import tiny_config
+
+    run = train(tiny_config(2), umaze_dataset, tmp_path / "run", progress=False)
+    args = ["evaluate", str(run), "--episodes", "1", "--device", "cpu", *extra]
+    code, _, err = run_cli(capsys, *args, "--no-plot", "--no-progress")
+    assert_one_line_error(code, err, message)
+    assert not (run / "eval-ctm-1.json").exists()  # nothing written

@@ -110,3 +110,21 @@ def test_component_costs(tiny_planner, sampler):
     assert out["c"] == pytest.approx(out["critic_invdyn_ms"] / out["denoiser_ms"])
     with pytest.raises(CTPError, match="E must be"):
         component_costs(planner, 0)
+
+
+@pytest.mark.parametrize("sampler", ["ctm", "diffusion"])
+def test_component_costs_time_the_denoiser_in_the_planner_s_worker_chunks(
+    tiny_planner, sampler, monkeypatch
+):
+    planner = tiny_planner(sampler, candidates=8, workers=3)
+    chunked, real = [], planner.in_chunks
+
+    def spy(fn, x, cond):
+        out = real(fn, x, cond)
+        chunked.append((x.shape, out.shape))
+        return out
+
+    monkeypatch.setattr(planner, "in_chunks", spy)
+    out = component_costs(planner, 5, warmup=1, repeats=2)
+    assert out["batch"] == 40 and out["denoiser_ms"] > 0
+    assert chunked == [((40, 8, 4), (40, 8, 4))] * 3  # warm-up and two timed calls

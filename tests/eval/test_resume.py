@@ -104,6 +104,8 @@ def test_parts_of_another_evaluation_are_refused_by_name(
         _evaluate(tiny_run, out, seed=28, resume=True)
     with pytest.raises(CTPError, match=r"evaluated episodes=4, this evaluation has 6"):
         _evaluate(tiny_run, out, episodes=6, resume=True)
+    with pytest.raises(CTPError, match=r"evaluated workers=1, this evaluation has 2"):
+        _evaluate(tiny_run, out, workers=2, resume=True)
 
     weights = tiny_run / "critic.safetensors"
     original = weights.read_bytes()
@@ -125,6 +127,24 @@ def test_parts_of_another_evaluation_are_refused_by_name(
     part.write_text("{not json")
     with pytest.raises(CTPError, match=rf"{part.name} is not a readable evaluation part"):
         _evaluate(tiny_run, out, resume=True)
+
+
+def test_parts_saved_before_the_key_named_workers_resume_as_one_worker(
+    tmp_path, tiny_run, short_task, monkeypatch
+):
+    whole = _evaluate(tiny_run, tmp_path / "whole.json")
+    out = tmp_path / "eval.json"
+    _stopped(tiny_run, out, monkeypatch)
+    (part,) = partial_dir(out).glob("part-*.json")
+    saved = json.loads(part.read_text())
+    assert saved["key"]["workers"] == 1
+    del saved["key"]["workers"]  # as the parts of the earlier version were written
+    part.write_text(json.dumps(saved))
+    with pytest.raises(CTPError, match=r"evaluated workers=1, this evaluation has 2"):
+        _evaluate(tiny_run, out, workers=2, resume=True)
+    resumed = _evaluate(tiny_run, out, resume=True)
+    assert resumed["episode_scores"] == whole["episode_scores"]
+    assert resumed["workers"] == 1
 
 
 def test_a_bad_part_is_one_line_at_the_command_line(tmp_path, tiny_run, capsys):

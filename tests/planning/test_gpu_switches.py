@@ -117,3 +117,58 @@ def test_compiled_training_steps_match_eager(eager_compile):
     assert hasattr(TeacherStage(compiled_cfg, None, cpu, 4).train_model, "_orig_mod")
     for a, b in zip(run(cfg), run(compiled_cfg), strict=True):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("sampler", ["ctm", "diffusion"])
+@pytest.mark.parametrize("workers", [2, 5])
+def test_candidates_in_worker_chunks_plan_as_one_batch(models, sampler, workers):
+    plain = _decisions(Planner(models, sampler=sampler, steps=2, seed=5), goals=True)
+    split = Planner(models, sampler=sampler, steps=2, seed=5, workers=workers)
+    # 3 x 4 = 12 rows: 2 chunks of 6, or 5 of 2 or 3 rows; only matrix blocking may differ
+    # (raw states up to about 5: 1e-5 is a few float32 ulps)
+    _assert_same(plain, _decisions(split, goals=True), atol=1e-5)
+
+
+def test_worker_chunks_cover_the_rows_in_order_on_the_worker_threads(models):
+    import threading
+
+    planner = Planner(models, workers=3)
+    seen = []
+
+    def fn(x, cond):
+        seen.append((threading.get_ident(), x.shape[0], torch.is_inference_mode_enabled()))
+        assert torch.equal(cond.first, x[:, 0])
+        return x + 1
+
+    x = torch.arange(10 * 2 * 4, dtype=torch.float32).view(10, 2, 4)  # (B, H, D)
+    from ctp.conditioning import Condition
+
+    with torch.inference_mode():
+        out = planner.in_chunks(fn, x, Condition(x[:, 0].clone()))
+    assert torch.equal(out, x + 1)
+    assert sorted(n for _, n, _ in seen) == [3, 3, 4]
+    assert all(inference for _, _, inference in seen)
+    assert threading.get_ident() not in {t for t, _, _ in seen}
+
+
+def test_worker_chunks_keep_the_caller_s_bf16_autocast(models):
+    plain = _decisions(Planner(models, sampler="ctm", steps=2, seed=5))
+    bf16 = _decisions(Planner(models, sampler="ctm", steps=2, seed=5, amp=True))
+    split = _decisions(Planner(models, sampler="ctm", steps=2, seed=5, amp=True, workers=2))
+    for (c32, *_), (c16, *_), (cw, *_) in zip(plain, bf16, split, strict=True):
+        assert not torch.equal(cw, c32)  # the workers ran in bf16 too
+        torch.testing.assert_close(cw, c16, atol=1e-2, rtol=1e-2)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"workers": 0}, "workers must be at least 1, got 0"),
+        ({"workers": 2, "compile": True}, "workers > 1 runs eager on the CPU only"),
+    ],
+)
+def test_workers_refuse_what_they_cannot_run(models, kwargs, message):
+    from ctp.errors import CTPError
+
+    with pytest.raises(CTPError, match=message):
+        Planner(models, **kwargs)

@@ -125,8 +125,9 @@ def component_costs(
 ) -> dict[str, Any]:
     """Median time of one denoiser evaluation and of the selection, on an E * N plan batch.
 
-    The denoiser is the planner's own, compiled when the planner compiles it (the CTM student's
-    jump t_N -> epsilon, or one teacher evaluation at sigma_max). Selection is what the planner
+    The denoiser is the planner's own, compiled when the planner compiles it and split into
+    its worker chunks when it has several (the CTM student's jump t_N -> epsilon, or one
+    teacher evaluation at sigma_max). Selection is what the planner
     does after sampling: the critic on all E * N plans (E * N, H, obs_dim), the argmax per
     environment and the inverse dynamics on the E chosen plans. Returns denoiser_ms,
     critic_invdyn_ms and c = critic_invdyn / denoiser.
@@ -144,13 +145,17 @@ def component_costs(
     net = planner.denoiser  # the module the planner calls (compiled when it compiles)
     if planner.sampler == "ctm":
 
-        def denoise() -> object:
-            return net(x, sigma_max, sigma_min, cond)
+        def one(x: torch.Tensor, cond: Condition) -> torch.Tensor:
+            B = x.shape[0]
+            return net(x, sigma_max[:B], sigma_min[:B], cond)
 
     else:
 
-        def denoise() -> object:
-            return net(x, sigma_max, cond)
+        def one(x: torch.Tensor, cond: Condition) -> torch.Tensor:
+            return net(x, sigma_max[: x.shape[0]], cond)
+
+    def denoise() -> object:  # in the planner's worker chunks where it has several
+        return planner.in_chunks(one, x, cond)
 
     def select() -> object:
         values = m.critic(x).view(E, N)  # (E, N)

@@ -106,6 +106,7 @@ def results_dict(
         "nfe_per_decision": int(planner.nfe_per_decision),
         "precision": "bf16" if getattr(planner, "amp", False) else "fp32",
         "compiled": bool(getattr(planner, "compiled", False)),
+        "workers": int(getattr(planner, "workers", 1)),
         "episodes": int(episodes),
         "num_envs": int(run.num_envs),
         "seed": int(seed),

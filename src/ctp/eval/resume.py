@@ -28,6 +28,7 @@ PART_FORMAT = 1  # the layout of a part file; a part of another layout is refuse
 RUN_FILES = ("config.json", "normalizers.json")  # with every *.safetensors of the run folder
 _SAVED = [f.name for f in dataclasses.fields(EvalRun) if f.name != "recordings"]
 PART_INFO = ("session", "episodes", "wall_seconds", "git_commit", "device", "command", "date")
+KEY_DEFAULTS = {"workers": 1}  # key entries added after parts were saved without them
 
 
 def partial_dir(out: Path) -> Path:
@@ -61,6 +62,7 @@ def evaluation_key(run_dir: Path, planner: Any, env_id: str, **settings: Any) ->
         "schedule": planner.schedule,
         "precision": "bf16" if getattr(planner, "amp", False) else "fp32",
         "compiled": bool(getattr(planner, "compiled", False)),
+        "workers": int(getattr(planner, "workers", 1)),
         **settings,
     }
 
@@ -82,6 +84,7 @@ def _read_part(path: Path, key: dict[str, Any]) -> tuple[EvalRun, dict[str, Any]
     missing = [k for k in PART_INFO if k not in info]
     if missing:
         raise CTPError(f"{path} is not a readable evaluation part (its part lacks {missing[0]!r})")
+    part_key = KEY_DEFAULTS | part_key
     differ = [k for k in sorted({*key, *part_key}) if key.get(k) != part_key.get(k)]
     if differ:
         k = differ[0]

@@ -42,6 +42,7 @@ def evaluate_run(
     device: str = "auto",
     amp: bool | None = None,
     compile: bool = False,
+    workers: int = 1,
     out: str | Path | None = None,
     plot: bool = True,
     progress: bool = True,
@@ -55,6 +56,7 @@ def evaluate_run(
     is drawn and returned by rank 0 alone. `num_envs` environments run at a time in each process.
     `amp`: the planner's bf16 autocast (None: on CUDA only; ctp.planning.planner). `compile`:
     torch.compile the planner's denoiser (the first decisions wait for the compiler).
+    `workers`: the planner's parallel candidate chunks on the CPU (ctp.planning.planner).
     `resume`: go on from the parts in `<out>.partial/` (module docstring).
     """
     run_dir = Path(run_dir)
@@ -76,6 +78,7 @@ def evaluate_run(
             seed=seed,
             amp=amp,
             compile=compile,
+            workers=workers,
         )
         out = Path(out) if out is not None else run_dir / f"eval-{sampler}-{planner.steps}.json"
         goals = goal_inpainting or cfg.data.goal_inpainting

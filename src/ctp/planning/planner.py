@@ -9,9 +9,11 @@ with the critic, keep the best per environment, and act with the inverse dynamic
 Switches beside the plain (reference) path: `amp` (bf16 autocast; on by default on CUDA, off by
 default on the CPU, where it pays only with bf16 matrix units such as AMX; docs/choices.md),
 `compile` (torch.compile of the denoiser, any device) and `cuda_graphs` (the CTM decision
-captured once for a fixed (E, N) and replayed, CUDA only; docs/scale-out.md). The noise x_T is
-always drawn on the CPU generator, so every switch starts from the same candidates' noise as
-the plain path.
+captured once for a fixed (E, N) and replayed, CUDA only; docs/scale-out.md) and `workers`
+(the E * N candidates denoised in that many equal row chunks on parallel CPU threads: the
+networks treat rows independently, so the plans are those of one batch; docs/choices.md). The
+noise x_T is always drawn on the CPU generator, so every switch starts from the same
+candidates' noise as the plain path.
 
 Noise: by default the (E * N, H, D) noise of a decision comes from the planner's one generator, so
 a row's candidates depend on the rows planned beside it. With `plan(..., seeds=[...])` row e's
@@ -23,10 +25,12 @@ step; see ctp.eval.rollout).
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -123,12 +127,15 @@ class Planner:
         amp: bool | None = None,
         compile: bool = False,
         cuda_graphs: bool = False,
+        workers: int = 1,
     ):
         """amp: bf16 autocast of the decision (None: on CUDA only). compile: torch.compile
         the denoiser (student or teacher) on any device. cuda_graphs: on CUDA with the CTM
         sampler, capture the decision for the first (E, N, goals or not) seen and replay it;
         other shapes run eagerly. Ignored on CPU and for the diffusion sampler (the baseline
-        is timed on the plain path)."""
+        is timed on the plain path). workers: on the CPU, sample the E * N candidates in this
+        many row chunks on parallel threads (pays with one torch thread per worker, where
+        intra-op threads split these small matrix products poorly; not with compile)."""
         cfg = models.config
         self.models, self.cfg = models, cfg
         self.sampler = sampler
@@ -151,6 +158,12 @@ class Planner:
         if self.candidates < 1:
             raise CTPError(f"candidates must be at least 1, got {self.candidates}")
         self.schedule = schedule or cfg.planner.schedule
+        if workers < 1:
+            raise CTPError(f"workers must be at least 1, got {workers}")
+        if workers > 1 and (compile or torch.device(device).type != "cpu"):
+            raise CTPError("workers > 1 runs eager on the CPU only: drop compile or the GPU")
+        self.workers = workers
+        self._pool = ThreadPoolExecutor(workers) if workers > 1 else None
         self.goal = None  # (obs_dim,): the fixed goal a goal-inpainted Maze2D run plans to
         if cfg.data.goal_inpainting:
             from ctp.envs.maze2d import goal_state
@@ -216,24 +229,50 @@ class Planner:
         clip = cfg.edm.clip_denoised
         with self._autocast():
             if self.sampler == "ctm":
-                x = ctm_sample(self._denoiser, x_T, self.times, cond, clip=clip)
+
+                def sample(x_T: Tensor, cond: Condition) -> Tensor:
+                    return ctm_sample(self._denoiser, x_T, self.times, cond, clip=clip)
+
             else:
-                x = heun_sample(
-                    self._denoiser,
-                    x_T,
-                    self.steps,
-                    sigma_min=cfg.edm.sigma_min,
-                    sigma_max=cfg.edm.sigma_max,
-                    rho=cfg.edm.rho,
-                    cond=cond,
-                    clip=clip,
-                )
+
+                def sample(x_T: Tensor, cond: Condition) -> Tensor:
+                    return heun_sample(
+                        self._denoiser,
+                        x_T,
+                        self.steps,
+                        sigma_min=cfg.edm.sigma_min,
+                        sigma_max=cfg.edm.sigma_max,
+                        rho=cfg.edm.rho,
+                        cond=cond,
+                        clip=clip,
+                    )
+
+            x = self.in_chunks(sample, x_T, cond)  # (E * N, H, D)
             values = m.critic(x).float().view(E, N)  # (E, N)
             best = values.argmax(dim=1)  # (E,)
             candidates = x.float().view(E, N, H, D)
             chosen = candidates[torch.arange(E, device=x.device), best]  # (E, H, D)
             a = m.inverse_dynamics(chosen[:, 0], chosen[:, 1]).float()  # (E, A), normalised
         return candidates, values, best, chosen, a
+
+    def in_chunks(
+        self, fn: Callable[[Tensor, Condition], Tensor], x: Tensor, cond: Condition
+    ) -> Tensor:
+        """fn(x, cond) for x (B, H, D), computed as `workers` row chunks on the worker threads
+        and joined in row order (one call where workers = 1)."""
+        if self._pool is None:
+            return fn(x, cond)
+        B, W = x.shape[0], self.workers
+        bounds = [i * B // W for i in range(W + 1)]  # W chunks of B // W or B // W + 1 rows
+        rows = [slice(a, b) for a, b in itertools.pairwise(bounds) if b > a]
+        # Grad, inference and autocast modes are per thread: each worker takes the caller's.
+        inference, grad = torch.is_inference_mode_enabled(), torch.is_grad_enabled()
+
+        def chunk(r: slice) -> Tensor:
+            with torch.inference_mode(inference), torch.set_grad_enabled(grad), self._autocast():
+                return fn(x[r], cond.rows(r))
+
+        return torch.cat(list(self._pool.map(chunk, rows)))
 
     def _run(self, s: Tensor, last: Tensor | None, x_T: Tensor) -> Decision:
         """`_decide`, through the captured CUDA graph when that is on and the shapes match."""

@@ -172,3 +172,9 @@ def test_workers_refuse_what_they_cannot_run(models, kwargs, message):
 
     with pytest.raises(CTPError, match=message):
         Planner(models, **kwargs)
+
+
+def test_planners_with_the_same_workers_share_one_pool(models):
+    a, b, c = Planner(models, workers=2), Planner(models, workers=2), Planner(models, workers=3)
+    assert a._pool is b._pool and a._pool is not c._pool
+    assert Planner(models)._pool is None

@@ -25,6 +25,7 @@ step; see ctp.eval.rollout).
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 import os
 import shutil
@@ -109,6 +110,14 @@ def _check_cpu_compiler() -> None:
         raise CTPError("compile on the CPU needs a C++ compiler (g++ or clang++, or $CXX) on PATH")
 
 
+@functools.cache
+def _worker_pool(workers: int) -> ThreadPoolExecutor:
+    """One pool of `workers` threads per process, shared by every planner: threads that another
+    planner used a moment ago start warm (per-planner pools cost a Large CTP decision 29 against
+    22 ms when two planners alternate, a one-off timing on the AMD machine)."""
+    return ThreadPoolExecutor(workers, thread_name_prefix="ctp-planner")
+
+
 class Planner:
     """Turns observations into actions with a trained run (see module docstring)."""
 
@@ -163,7 +172,7 @@ class Planner:
         if workers > 1 and (compile or torch.device(device).type != "cpu"):
             raise CTPError("workers > 1 runs eager on the CPU only: drop compile or the GPU")
         self.workers = workers
-        self._pool = ThreadPoolExecutor(workers) if workers > 1 else None
+        self._pool = _worker_pool(workers) if workers > 1 else None
         self.goal = None  # (obs_dim,): the fixed goal a goal-inpainted Maze2D run plans to
         if cfg.data.goal_inpainting:
             from ctp.envs.maze2d import goal_state

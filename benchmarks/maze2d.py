@@ -713,7 +713,7 @@ def write_report() -> None:
                 f"- {_label(name)}, {precision}: CTP-1 {lat['ctm-1']['median_ms']:.1f} ms, "
                 f"diffusion-20 {lat['diffusion-20']['median_ms']:.1f} ms, ratio "
                 f"{r['ratio_20_over_1']:.1f}x{_ratio_spread(r)} (ceiling (39 + c) / (1 + c) = "
-                f"{r['ratio_ceiling']:.1f}x with c = {r['c']:.3f}); {race['device']}, commit "
+                f"{r['ratio_ceiling']:.1f}x with c = {r['c']:.3f}); {_machine(race)}, commit "
                 f"{race['git_commit'][:7]}, {race['date']}: `{race['command']}`"
             )
     lines += ["", "## Targets", "", "At the `cpu` preset as it trains today:", ""]
@@ -986,7 +986,7 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
                 "(target >= 30x and "
                 f">= 90 % of {ceiling:.1f}x: {_verdict(ratio >= need, need - ratio, 'x')}); "
                 f"CTP-1 {ctp_ms:.1f} ms (target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')}); "
-                f"{race['device']}, commit {race['git_commit'][:7]}"
+                f"{_machine(race)}, commit {race['git_commit'][:7]}"
             )
     return out
 
@@ -1199,6 +1199,11 @@ def _ratio_spread(r: dict) -> str:
     return "" if q is None else f", rounds' quartiles {q['q25']:.1f}-{q['q75']:.1f}x"
 
 
+def _machine(race: dict) -> str:
+    """The race's device, and the allocator setting where the race kept freed memory."""
+    return race["device"] + (", freed memory kept" if race.get("malloc") else "")
+
+
 def _each_race(races: dict) -> list[tuple[str, dict]]:
     """[(run, race)] over every race of every run in `races` ({run: [races]})."""
     return [(name, race) for name, found in races.items() for race in found]
@@ -1359,7 +1364,7 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     sets = list(dict.fromkeys(name for name, _ in shown))
     set_markers = dict(zip(sets, itertools.cycle("o^sDvP"), strict=False))
     kinds = list(
-        dict.fromkeys(f"{race['device']}, {p}" for _, race in shown for p, _ in _precisions(race))
+        dict.fromkeys(f"{_machine(race)}, {p}" for _, race in shown for p, _ in _precisions(race))
     )
     dashes = ["-", ":", "--", "-.", (0, (6, 2)), (0, (3, 1, 1, 1, 1, 1))]
     kind_styles = dict(zip(kinds, itertools.cycle(dashes), strict=False))
@@ -1369,7 +1374,7 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
             for sampler in SAMPLER_NAMES:
                 xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
                 ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
-                style = kind_styles[f"{race['device']}, {precision}"]
+                style = kind_styles[f"{_machine(race)}, {precision}"]
                 ax.plot(
                     xs,
                     ys,
@@ -1471,14 +1476,23 @@ def main() -> None:
         help="also race in fp32 with the candidates split between two planner workers of one "
         "torch thread each (Planner(workers=2))",
     )
+    parser.add_argument(
+        "--keep-freed-memory",
+        action="store_true",
+        help="keep freed memory in the C heap for the whole run, as the ctp command line does "
+        "(ctp.memory; recorded as 'malloc' in every result of the run)",
+    )
     parser.add_argument("--report-only", action="store_true", help="rewrite the report and stop")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
     args = parser.parse_args()
 
+    from ctp.memory import keep_freed_memory
     from ctp.provenance import git_commit
 
     git_commit()  # pin the commit this process's code comes from
+    if args.keep_freed_memory and not keep_freed_memory():
+        raise SystemExit("--keep-freed-memory: this C library has no mallopt (glibc only)")
     # One thread: on the 2-core machines measured here two threads run 3.5x slower.
     torch.set_num_threads(int(os.environ.get("CTP_THREADS", "1")))
     if args.race_only:

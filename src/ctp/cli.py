@@ -350,6 +350,10 @@ def main(argv: list[str] | None = None) -> None:
     warnings.filterwarnings("ignore")
     try:
         _set_threads()
+        if os.environ.get("CTP_KEEP_FREED_MEMORY", "1") != "0":
+            from ctp.memory import keep_freed_memory
+
+            keep_freed_memory()
         from ctp.provenance import git_commit
 
         git_commit()  # pin the commit of the code this process runs

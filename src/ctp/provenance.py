@@ -81,10 +81,15 @@ def command_line(argv: list[str] | None = None) -> str:
 
 
 def provenance(device="cpu") -> dict:
+    """Commit, device, date, command and Python; "malloc" where the process keeps freed memory
+    (`ctp.memory.keep_freed_memory`), which moves timings, not results."""
+    from ctp.memory import freed_memory_kept
+
     return {
         "git_commit": git_commit(),
         "device": device_name(device),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": command_line(),
         "python": platform.python_version(),
+        **({"malloc": "freed memory kept"} if freed_memory_kept() else {}),
     }

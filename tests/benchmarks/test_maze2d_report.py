@@ -715,3 +715,13 @@ def test_a_race_on_another_machine_sits_beside_the_first_with_its_own_verdicts(b
         bench.race_path(chosen, "AMD EPYC")
     with pytest.raises(SystemExit, match="maze2d-large-v1: no committed set"):
         bench.race_set("maze2d-large-v1", args)
+
+
+def test_a_race_that_kept_freed_memory_says_so(bench):
+    _put(bench, "maze2d-medium-v1-latency", _race(ctp_ms=12.0, d20_ms=420.0, c=0.05))
+    kept = _race(ctp_ms=10.0, d20_ms=400.0, c=0.05) | {"malloc": "freed memory kept"}
+    _put(bench, "maze2d-medium-v1-latency-kept", kept)
+    bench.write_report()
+    md = (bench.RESULTS / "maze2d.md").read_text()
+    assert "CTP-1 12.0 ms (target <= 15 ms: met); CPU, commit abcdef0" in md
+    assert "CTP-1 10.0 ms (target <= 15 ms: met); CPU, freed memory kept, commit abcdef0" in md

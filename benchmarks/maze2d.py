@@ -1199,6 +1199,36 @@ def _ratio_spread(r: dict) -> str:
     return "" if q is None else f", rounds' quartiles {q['q25']:.1f}-{q['q75']:.1f}x"
 
 
+FIGURE_SETTINGS = ("fp32", "fp32, 2 threads")  # the latency figure's rows of a race
+
+
+def _figure_races(races: dict) -> list[tuple[str, dict]]:
+    """[(run, race)]: per run and machine (device), the race with the most settings measured
+    (of equals the first listed: untagged, then by tag), the one the latency figure draws; the
+    rest are in the tables."""
+    out = []
+    for name, found in races.items():
+        best: dict[str, dict] = {}
+        for race in found:
+            have = best.get(race["device"])
+            if have is None or len(_precisions(race)) > len(_precisions(have)):
+                best[race["device"]] = race
+        out += [(name, race) for race in best.values()]
+    return out
+
+
+def _cpu(race: dict) -> str:
+    """The race's device without the thread count its provenance appends."""
+    return re.sub(r" \(\d+ threads\)$", "", race["device"])
+
+
+def _figure_kind(race: dict, setting: str) -> str:
+    """The latency figure's legend entry of one race's row: machine, precision, threads."""
+    threads = 2 if setting == "fp32, 2 threads" else int(race.get("threads", 1))
+    kept = ", freed memory kept" if race.get("malloc") else ""
+    return f"{_cpu(race)}{kept}, fp32, {threads} thread{'s' if threads > 1 else ''}"
+
+
 def _machine(race: dict) -> str:
     """The race's device, and the allocator setting where the race kept freed memory."""
     return race["device"] + (", freed memory kept" if race.get("malloc") else "")
@@ -1357,24 +1387,31 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(8, 5))
-    shown = _each_race({n: r for n, r in races.items() if n in headline} or races)  # rest: tables
+    shown = _figure_races({n: r for n, r in races.items() if n in headline} or races)
     single = len({_env(n) for n, _ in shown}) == len({n for n, _ in shown})  # name the maze only
-    machines = sorted({race["device"] for _, race in shown})
+    machines = sorted({_cpu(race) for _, race in shown})
     # colour: sampler; marker: checkpoint set; line style: machine and precision
     sets = list(dict.fromkeys(name for name, _ in shown))
     set_markers = dict(zip(sets, itertools.cycle("o^sDvP"), strict=False))
     kinds = list(
-        dict.fromkeys(f"{_machine(race)}, {p}" for _, race in shown for p, _ in _precisions(race))
+        dict.fromkeys(
+            _figure_kind(race, p)
+            for _, race in shown
+            for p, _ in _precisions(race)
+            if p in FIGURE_SETTINGS
+        )
     )
     dashes = ["-", ":", "--", "-.", (0, (6, 2)), (0, (3, 1, 1, 1, 1, 1))]
     kind_styles = dict(zip(kinds, itertools.cycle(dashes), strict=False))
     for name, race in shown:
         for precision, r in _precisions(race):
+            if precision not in FIGURE_SETTINGS:
+                continue
             lat = r["latency_ms"]
             for sampler in SAMPLER_NAMES:
                 xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
                 ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
-                style = kind_styles[f"{_machine(race)}, {precision}"]
+                style = kind_styles[_figure_kind(race, precision)]
                 ax.plot(
                     xs,
                     ys,
@@ -1403,7 +1440,11 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("steps (CTM jumps or Heun steps K)")
     ax.set_ylabel("decision latency (ms, median, 1 env x 50 candidates)")
-    ax.set_title(joined(machines), fontsize=8)
+    ax.set_title(
+        f"{joined(machines)}\neach machine's race with the most settings, fp32 on one and two "
+        "threads; every race: maze2d.md",
+        fontsize=8,
+    )
     if shown:
         ax.legend(handles=proxies, fontsize=7)
     fig.tight_layout()

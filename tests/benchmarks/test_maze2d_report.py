@@ -725,3 +725,25 @@ def test_a_race_that_kept_freed_memory_says_so(bench):
     md = (bench.RESULTS / "maze2d.md").read_text()
     assert "CTP-1 12.0 ms (target <= 15 ms: met); CPU, commit abcdef0" in md
     assert "CTP-1 10.0 ms (target <= 15 ms: met); CPU, freed memory kept, commit abcdef0" in md
+
+
+def test_the_latency_figure_draws_each_machine_s_race_with_the_most_settings(bench):
+    keys = ("latency_ms", "c", "ratio_20_over_1", "ratio_ceiling")
+    intel = _race(ctp_ms=13.0, d20_ms=460.0, c=0.05) | {"device": "Intel"}
+    amd = _race(ctp_ms=25.0, d20_ms=900.0, c=0.05) | {"device": "AMD"}
+    switches = _race(ctp_ms=20.0, d20_ms=700.0, c=0.05) | {"device": "AMD"}
+    two = {k: v for k, v in _race(ctp_ms=12.0, d20_ms=450.0, c=0.05).items() if k in keys}
+    switches |= {"two_threads": two, "compiled": two}
+    kept = _race(ctp_ms=19.0, d20_ms=690.0, c=0.05) | {"device": "AMD", "two_threads": two}
+    chosen = bench._figure_races({"set": [intel, amd, kept, switches]})
+    assert chosen == [("set", intel), ("set", switches)]
+    assert bench._figure_races({"set": [amd, kept]}) == [("set", kept)]
+    assert bench.FIGURE_SETTINGS == ("fp32", "fp32, 2 threads")
+
+
+def test_the_latency_figure_names_machines_without_the_race_s_thread_count(bench):
+    race = _race(ctp_ms=20.0, d20_ms=700.0, c=0.05) | {"device": "AMD EPYC (1 threads)"}
+    assert bench._figure_kind(race | {"threads": 1}, "fp32") == "AMD EPYC, fp32, 1 thread"
+    assert bench._figure_kind(race, "fp32, 2 threads") == "AMD EPYC, fp32, 2 threads"
+    kept = race | {"malloc": "freed memory kept"}
+    assert bench._figure_kind(kept, "fp32") == "AMD EPYC, freed memory kept, fp32, 1 thread"

@@ -1519,9 +1519,10 @@ def main() -> None:
     )
     parser.add_argument(
         "--keep-freed-memory",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
+        default=True,
         help="keep freed memory in the C heap for the whole run, as the ctp command line does "
-        "(ctp.memory; recorded as 'malloc' in every result of the run)",
+        "(ctp.memory, glibc only; recorded as 'malloc' in the run's races and results)",
     )
     parser.add_argument("--report-only", action="store_true", help="rewrite the report and stop")
     parser.add_argument("--device", default="cpu")
@@ -1532,8 +1533,8 @@ def main() -> None:
     from ctp.provenance import git_commit
 
     git_commit()  # pin the commit this process's code comes from
-    if args.keep_freed_memory and not keep_freed_memory():
-        raise SystemExit("--keep-freed-memory: this C library has no mallopt (glibc only)")
+    if args.keep_freed_memory:
+        keep_freed_memory()  # where the C library has no mallopt, nothing changes or is recorded
     # One thread: on the 2-core machines measured here two threads run 3.5x slower.
     torch.set_num_threads(int(os.environ.get("CTP_THREADS", "1")))
     if args.race_only:

@@ -7,8 +7,7 @@ again on every call. `keep_freed_memory` raises both thresholds once per process
 blocks stay in the heap for the next call. It changes no number a network computes, only how
 long the calls take: 1.24-1.28x faster decisions of one planner on the AMD machine, CTP and
 diffusion alike (benchmarks/malloc.py; docs/choices.md, "Decision latency on the CPU,
-measured").
-The command line sets it for every command (`CTP_KEEP_FREED_MEMORY=0` leaves the C library's
+measured"). The command line sets it for every command (`CTP_KEEP_FREED_MEMORY=0` leaves the C library's
 defaults); a program using the library calls it itself. Only glibc has these settings; the
 process keeps up to `TRIM_BYTES` of freed memory.
 """

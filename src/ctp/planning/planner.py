@@ -10,7 +10,7 @@ Switches beside the plain (reference) path: `amp` (bf16 autocast; on by default 
 default on the CPU, where it pays only with bf16 matrix units such as AMX; docs/choices.md),
 `compile` (torch.compile of the denoiser, any device) and `cuda_graphs` (the CTM decision
 captured once for a fixed (E, N) and replayed, CUDA only; docs/scale-out.md) and `workers`
-(the E * N candidates denoised in that many equal row chunks on parallel CPU threads: the
+(the E * N candidates denoised in that many near-equal row chunks on parallel CPU threads: the
 networks treat rows independently, so the plans are those of one batch; docs/choices.md). The
 noise x_T is always drawn on the CPU generator, so every switch starts from the same
 candidates' noise as the plain path.
@@ -143,8 +143,9 @@ class Planner:
         sampler, capture the decision for the first (E, N, goals or not) seen and replay it;
         other shapes run eagerly. Ignored on CPU and for the diffusion sampler (the baseline
         is timed on the plain path). workers: on the CPU, sample the E * N candidates in this
-        many row chunks on parallel threads (pays with one torch thread per worker, where
-        intra-op threads split these small matrix products poorly; not with compile)."""
+        many row chunks on parallel threads, for one torch thread per worker (eager only;
+        measured faster than two intra-op threads for the baseline's 39 evaluations, not for
+        one CTP evaluation: docs/choices.md)."""
         cfg = models.config
         self.models, self.cfg = models, cfg
         self.sampler = sampler

@@ -1411,15 +1411,8 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
             for sampler in SAMPLER_NAMES:
                 xs = sorted(_split(k)[1] for k in lat if _split(k)[0] == sampler)
                 ys = [lat[f"{sampler}-{x}"]["median_ms"] for x in xs]
-                style = kind_styles[_figure_kind(race, precision)]
-                ax.plot(
-                    xs,
-                    ys,
-                    linestyle=style,
-                    marker=set_markers[name],
-                    color=colors[sampler],
-                    mfc="none",
-                )
+                line = {"linestyle": kind_styles[_figure_kind(race, precision)], "mfc": "none"}
+                ax.plot(xs, ys, marker=set_markers[name], color=colors[sampler], **line)
     proxies = [Line2D([], [], color=colors[k], label=v) for k, v in SAMPLER_NAMES.items()]
     proxies += [
         Line2D(

@@ -1258,7 +1258,8 @@ def _precisions(race: dict) -> list[tuple[str, dict]]:
 
 
 def _timing_runs(name: str) -> list[dict]:
-    """Re-runs of the CTP-1 evaluation under torchrun: results/maze2d/<run>-ctm-1-procs<K>.json."""
+    """Re-runs of the CTP-1 evaluation under torchrun: results/maze2d/<run>-ctm-1-procs<K>.json
+    (and <run>-ctm-1-procs<K>-<tag>.json: another machine or allocator setting)."""
     return [json.loads(p.read_text()) for p in sorted(OUT.glob(f"{name}-ctm-1-procs*.json"))]
 
 
@@ -1277,7 +1278,7 @@ def _eval_time_targets(name: str, ctp: dict) -> list[str]:
         out.append(
             f"- {_label(name)}: 150-episode CTP-1 evaluation ({r.get('precision', 'fp32')}) "
             f"{minutes:.1f} min with "
-            f"{r.get('processes', 1)} process(es) on {r['device']}, {r['num_envs']} envs at a time "
+            f"{r.get('processes', 1)} process(es) on {_machine(r)}, {r['num_envs']} envs at a time "
             f"per process (target <= 10 min: {_verdict(minutes <= 10, minutes - 10, ' min')})"
             + ("" if r is ctp else f"; {same} of {r['episodes']} episode scores equal the above")
         )

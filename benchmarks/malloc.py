@@ -6,8 +6,8 @@ with `ctp.memory.keep_freed_memory`, in alternating pairs of fresh processes.
 The allocator setting holds for a whole process, so the two settings cannot share one; each
 pair runs one process of each, their order swapped from pair to pair, so that the host's drift
 reaches both alike. Each process warms up, then times `--decisions` decisions of one planner
-(1 environment x 50 candidates, CTP 1 step by default), the pattern of an evaluation. Prints
-and writes (benchmarks/results/malloc-<tag>.json) every process's median, the ratio default /
+(`--envs` environments x 50 candidates, CTP 1 step by default), the pattern of an evaluation.
+Prints and writes (benchmarks/results/malloc-<tag>.json) every process's median, the ratio default /
 kept of each pair, and how many pairs the kept setting won.
 """
 
@@ -38,7 +38,7 @@ def child(args) -> None:
     planner = Planner.from_run(
         args.run, device="cpu", sampler=args.sampler, steps=args.steps, candidates=50
     )
-    obs = np.zeros((1, planner.models.obs_dim), np.float32)
+    obs = np.zeros((args.envs, planner.models.obs_dim), np.float32)  # (E, obs_dim)
     for _ in range(args.warmup):
         planner.plan(obs)
     seconds = []
@@ -53,6 +53,7 @@ def _one(args, keep: bool) -> float:
     argv = [sys.executable, __file__, "--child", "--run", str(args.run)]
     argv += ["--threads", str(args.threads), "--sampler", args.sampler, "--steps", str(args.steps)]
     argv += ["--decisions", str(args.decisions), "--warmup", str(args.warmup)]
+    argv += ["--envs", str(args.envs)]
     out = subprocess.run(argv + (["--keep"] if keep else []), capture_output=True, text=True)
     if out.returncode != 0:
         raise SystemExit(f"the timing process failed: {out.stderr.strip().splitlines()[-1:]}")
@@ -65,6 +66,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads of each process")
     parser.add_argument("--sampler", default="ctm", choices=["ctm", "diffusion"])
     parser.add_argument("--steps", type=int, default=1)
+    parser.add_argument("--envs", type=int, default=1, help="observations planned per decision")
     parser.add_argument("--pairs", type=int, default=8)
     parser.add_argument("--decisions", type=int, default=60)
     parser.add_argument("--warmup", type=int, default=5)
@@ -77,8 +79,8 @@ def main() -> None:
         return
     if not (args.run / "config.json").is_file():
         raise SystemExit(f"--run {args.run}: not a trained run folder (no config.json)")
-    if args.pairs < 1 or args.decisions < 1 or args.warmup < 0:
-        raise SystemExit("--pairs and --decisions must be at least 1, --warmup at least 0")
+    if args.pairs < 1 or args.decisions < 1 or args.envs < 1 or args.warmup < 0:
+        raise SystemExit("--pairs, --decisions and --envs must be at least 1, --warmup at least 0")
     import torch
 
     from ctp.provenance import git_commit, provenance
@@ -97,6 +99,7 @@ def main() -> None:
         "sampler": args.sampler,
         "steps": args.steps,
         "candidates": 50,
+        "envs": args.envs,
         "threads": args.threads,
         "decisions": args.decisions,
         "pairs": pairs,

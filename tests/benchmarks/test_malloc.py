@@ -30,7 +30,7 @@ def test_pairs_alternate_and_the_summary_reads_them(bench, tmp_path, umaze_datas
     assert all(p["default_ms"] > 0 and p["kept_ms"] > 0 for p in out["pairs"])
     assert out["ratio_default_over_kept_median"] == pytest.approx(np.median(ratios))
     assert out["kept_faster_pairs"] == sum(r > 1 for r in ratios)
-    assert (out["threads"], out["decisions"], out["candidates"]) == (1, 2, 50)
+    assert (out["threads"], out["decisions"], out["candidates"], out["envs"]) == (1, 2, 50, 1)
     assert out["device"].endswith("(1 threads)") and out["git_commit"] and out["command"]
 
 

@@ -5,7 +5,7 @@ with fresh mmap pages and hands freed memory back to the kernel soon, so a decis
 activations are a few MiB each (50 candidates x 32 states x 384 features) faults its pages in
 again on every call. `keep_freed_memory` raises both thresholds once per process, so freed
 blocks stay in the heap for the next call. It changes no number a network computes, only how
-long the calls take: 1.24-1.28x faster decisions of one planner on the AMD machine, CTP and
+long the calls take: 1.24-1.37x faster decisions of one planner on the AMD machine, CTP and
 diffusion alike (benchmarks/malloc.py; docs/choices.md, "Decision latency on the CPU,
 measured"). The command line sets it for every command (`CTP_KEEP_FREED_MEMORY=0` leaves the C library's
 defaults); a program using the library calls it itself. Only glibc has these settings; the

@@ -10,12 +10,15 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import threading
 
 import numpy as np
 import pytest
 import torch
 
+from ctp.conditioning import Condition
 from ctp.config import preset
+from ctp.errors import CTPError
 from ctp.models import (
     RunModels,
 )
@@ -130,8 +133,6 @@ def test_candidates_in_worker_chunks_plan_as_one_batch(models, sampler, workers)
 
 
 def test_worker_chunks_cover_the_rows_in_order_on_the_worker_threads(models):
-    import threading
-
     planner = Planner(models, workers=3)
     seen = []
 
@@ -141,8 +142,6 @@ def test_worker_chunks_cover_the_rows_in_order_on_the_worker_threads(models):
         return x + 1
 
     x = torch.arange(10 * 2 * 4, dtype=torch.float32).view(10, 2, 4)  # (B, H, D)
-    from ctp.conditioning import Condition
-
     with torch.inference_mode():
         out = planner.in_chunks(fn, x, Condition(x[:, 0].clone()))
     assert torch.equal(out, x + 1)
@@ -168,8 +167,6 @@ def test_worker_chunks_keep_the_caller_s_bf16_autocast(models):
     ],
 )
 def test_workers_refuse_what_they_cannot_run(models, kwargs, message):
-    from ctp.errors import CTPError
-
     with pytest.raises(CTPError, match=message):
         Planner(models, **kwargs)
 

@@ -1222,16 +1222,20 @@ def _cpu(race: dict) -> str:
     return re.sub(r" \(\d+ threads\)$", "", race["device"])
 
 
+def _kept(race: dict) -> str:
+    """ ", freed memory kept" where the race (or evaluation) ran so, else ""."""
+    return ", freed memory kept" if race.get("malloc") else ""
+
+
 def _figure_kind(race: dict, setting: str) -> str:
     """The latency figure's legend entry of one race's row: machine, precision, threads."""
     threads = 2 if setting == "fp32, 2 threads" else int(race.get("threads", 1))
-    kept = ", freed memory kept" if race.get("malloc") else ""
-    return f"{_cpu(race)}{kept}, fp32, {threads} thread{'s' if threads > 1 else ''}"
+    return f"{_cpu(race)}{_kept(race)}, fp32, {threads} thread{'s' if threads > 1 else ''}"
 
 
 def _machine(race: dict) -> str:
     """The race's device, and the allocator setting where the race kept freed memory."""
-    return race["device"] + (", freed memory kept" if race.get("malloc") else "")
+    return race["device"] + _kept(race)
 
 
 def _each_race(races: dict) -> list[tuple[str, dict]]:

@@ -34,9 +34,9 @@ def test_keep_freed_memory_sets_glibc_once(fresh, monkeypatch):
 def test_keep_freed_memory_on_this_machine_s_c_library(fresh):
     import platform
 
-    if platform.libc_ver()[0] != "glibc":
-        pytest.skip("mallopt's parameters are glibc's")
-    assert memory.keep_freed_memory()  # glibc accepts both values
+    # glibc accepts both values; elsewhere (no mallopt, or musl's stub) nothing is kept
+    glibc = platform.libc_ver()[0] == "glibc"
+    assert memory.keep_freed_memory() is glibc and memory.freed_memory_kept() is glibc
 
 
 def test_without_mallopt_nothing_is_kept(fresh, monkeypatch):

@@ -2,8 +2,8 @@
 
 By default glibc's malloc serves blocks above a threshold (128 KiB at first, rising with use)
 with fresh mmap pages and hands freed memory back to the kernel soon, so a decision whose
-activations are a few MiB each (50 candidates x 32 states x 384 features) faults its pages in
-again on every call. `keep_freed_memory` raises both thresholds once per process, so freed
+activations are a few MiB each (50 candidates x 32 states x 384 features) may fault its pages
+in again on every call (the reading that fits the timings; page faults were not counted). `keep_freed_memory` raises both thresholds once per process, so freed
 blocks stay in the heap for the next call. It changes no number a network computes, only how
 long the calls take: 1.24-1.37x faster decisions of one planner on the AMD machine, CTP and
 diffusion alike (benchmarks/malloc.py; docs/choices.md, "Decision latency on the CPU,

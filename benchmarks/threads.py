@@ -5,8 +5,8 @@
 Backs the command line's thread default for training on machines with at most 2 cores. The
 two thread counts take turns in interleaved rounds (1, 2 in even rounds, 2, 1 in odd ones), so
 the host's drift reaches both alike; each row gives the medians over the rounds, the rounds'
-own numbers beside them. Run it on an otherwise idle machine: another busy core starves the
-second thread (the first committed file was measured that way, and says so).
+own numbers beside them. What else runs on the machine decides the answer (a busy other core
+starves the second thread), so each committed file says whether the machine was idle.
 """
 
 from __future__ import annotations

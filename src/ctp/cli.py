@@ -324,8 +324,9 @@ def _parse(argv: list[str]):
 def _set_threads() -> None:
     """CPU threads for torch: $CTP_THREADS, else 1 on machines with at most 2 cores.
 
-    On the 2-core machines this project is measured on, one thread trained the demo's teacher
-    faster than two (benchmarks/threads.py; docs/presets.md).
+    On the 2-core machines this project is measured on, two threads trained and evaluated
+    1.15-1.71x faster while nothing else ran, and 2.3-3.8x slower beside one other
+    single-threaded job (benchmarks/threads.py, benchmarks/eval_threads.py; docs/presets.md).
     """
     import torch
 

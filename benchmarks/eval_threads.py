@@ -30,17 +30,10 @@ THREADS = (1, 2)
 
 def _evaluate(args, threads: int, out: Path) -> dict:
     """One `ctp evaluate` process on `threads` torch threads -> its results JSON."""
-    argv = [
-        sys.executable,
-        "-m",
-        "ctp",
-        "evaluate",
-        str(args.run),
-        "--episodes",
-        str(args.episodes),
-    ]
+    argv = [sys.executable, "-m", "ctp", "evaluate", str(args.run)]
+    argv += ["--episodes", str(args.episodes), "--seed", "0", "--device", "cpu"]
     argv += ["--sampler", args.sampler, "--steps", str(args.steps), "--envs", str(args.envs)]
-    argv += ["--seed", "0", "--device", "cpu", "--out", str(out), "--no-plot", "--no-progress"]
+    argv += ["--out", str(out), "--no-plot", "--no-progress"]
     env = os.environ | {"CTP_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
     done = subprocess.run(argv, capture_output=True, text=True, env=env)
     if done.returncode != 0:
@@ -66,12 +59,13 @@ def main() -> None:
     from ctp.provenance import cpu_model, git_commit, provenance
 
     git_commit()  # pin the commit this process's code comes from
-    pairs = []
+    pairs, malloc = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.pairs):
             order = THREADS if i % 2 == 0 else THREADS[::-1]
             runs = {t: _evaluate(args, t, Path(tmp) / f"pair{i}-{t}.json") for t in order}
             one, two = runs[1], runs[2]
+            malloc = {"malloc": one["malloc"]} if "malloc" in one else {}  # the children's
             pairs.append(
                 {
                     "first_threads": order[0],
@@ -86,7 +80,6 @@ def main() -> None:
                 f"2 threads {two['wall_seconds']:.1f} s",
                 flush=True,
             )
-    malloc = {"malloc": runs[1]["malloc"]} if "malloc" in runs[1] else {}
     ratios = [p["wall_s"]["1"] / p["wall_s"]["2"] for p in pairs]
     summary = {
         "run": str(args.run),
@@ -99,7 +92,7 @@ def main() -> None:
         "two_threads_faster_pairs": sum(r > 1 for r in ratios),
         "same_episode_scores_pairs": sum(p["same_episode_scores"] for p in pairs),
     } | provenance("cpu")
-    summary |= {"device": f"{cpu_model()} (1 and 2 threads)"} | malloc  # the children's
+    summary |= {"device": f"{cpu_model()} (1 and 2 threads)"} | malloc
     print(
         f"1 thread / 2 threads, wall time: median ratio "
         f"{summary['ratio_one_over_two_threads_median']:.2f}x, two threads faster in "

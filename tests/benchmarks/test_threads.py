@@ -7,6 +7,9 @@ import statistics
 import sys
 
 import pytest
+import torch
+
+from ctp.config import preset
 
 
 @pytest.fixture
@@ -36,13 +39,9 @@ def test_rounds_alternate_and_the_rows_are_their_medians(bench, tmp_path, monkey
     assert record["device"].endswith("(1 and 2 threads)") and record["git_commit"]
 
 
-def test_a_real_round_times_both_thread_counts(bench, monkeypatch):
-    import torch
-
+def test_a_real_round_runs_on_its_thread_count(bench):
     threads = torch.get_num_threads()
     try:
-        from ctp.config import preset
-
         trial = bench.Trial(preset("tiny", "maze2d-umaze-v1"), 2)
         rate, call_ms = trial.time(steps=1, warmup=0)
         assert torch.get_num_threads() == 2 and rate > 0 and call_ms > 0

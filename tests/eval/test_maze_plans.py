@@ -10,11 +10,14 @@ import torch
 from ctp.envs.maze2d import MAZES
 from ctp.errors import CTPError
 from ctp.eval.maze_plans import (
+    BALL_RADIUS,
     check_plans,
+    chord_clearance,
     chord_crossings,
     chords_in_wall,
     in_wall,
     reset_states,
+    wall_clearance,
 )
 from ctp.planning.planner import PlanResult
 
@@ -39,6 +42,27 @@ def test_a_chord_through_a_wall_is_caught_between_free_end_points():
     assert chords_in_wall(back, UMAZE).tolist() == [False, False, False, False, True]
     with pytest.raises(CTPError, match="positions must have shape"):
         chords_in_wall(np.zeros((1, 2)), UMAZE)
+
+
+def test_wall_clearance_is_the_distance_to_the_nearest_wall_box():
+    # The goal cell (1, 1) spans [0.3, 1.3) x [0.3, 1.3); walls (2, 1) below and (1, 0) left.
+    q = np.array([[1.0, 1.0], [1.25, 1.0], [2.0, 1.0], [0.5, 0.5], [1.0, 2.0], [-3.0, -3.0]])
+    expected = [0.3, 0.05, 0.0, 0.2, 0.3, 0.0]  # (1, 2): wall (2, 2) below at q0 = 1.3
+    np.testing.assert_allclose(wall_clearance(q, UMAZE), expected, atol=1e-12)
+    assert wall_clearance(q.reshape(3, 2, 2), UMAZE).shape == (3, 2)
+    # Diagonal: the corner (1.3, 2.3) of wall (2, 2) is the nearest wall seen from (1.0, 2.6).
+    np.testing.assert_allclose(wall_clearance(np.array([1.0, 2.6]), UMAZE), np.hypot(0.3, 0.3))
+
+
+def test_a_chord_clipping_a_corner_has_no_clearance_though_no_point_is_in_a_wall():
+    # (1, 2) -> (2, 3) around wall (2, 2): the straight chord passes its corner (1.3, 2.3).
+    corner = np.array([[1.0, 2.0], [2.0, 3.0]])
+    along = np.array([[1.0, 2.0], [1.0, 3.0]])  # the corridor's middle, 0.3 from the walls
+    assert chords_in_wall(corner, UMAZE).tolist() == [False]
+    assert chord_clearance(corner, UMAZE)[0] < BALL_RADIUS
+    np.testing.assert_allclose(chord_clearance(np.stack([along, along]), UMAZE), [[0.3], [0.3]])
+    with pytest.raises(CTPError, match="positions must have shape"):
+        chord_clearance(np.zeros((3,)), UMAZE)
 
 
 def test_reset_states_are_seeded_draws_near_free_cells():

@@ -25,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from ctp.envs.maze2d import GOAL_RADIUS, RESET_NOISE, RESET_VEL_STD, MazeLayout
+from ctp.envs.maze2d import CENTER_OFFSET, GOAL_RADIUS, RESET_NOISE, RESET_VEL_STD, MazeLayout
 from ctp.errors import CTPError
 
 CHORD_POINTS = 8  # points per chord (end points included) tested against the walls
+BALL_RADIUS = 0.1  # the point mass's sphere (gymnasium-robotics assets/point/point.xml, size 0.1)
 
 
 def in_wall(q: np.ndarray, layout: MazeLayout) -> np.ndarray:
@@ -51,6 +52,36 @@ def chords_in_wall(q: np.ndarray, layout: MazeLayout, points: int = CHORD_POINTS
     a, b = q[..., :-1, None, :], q[..., 1:, None, :]  # (..., H - 1, 1, 2) each
     dense = a + w * (b - a)  # (..., H - 1, P, 2)
     return in_wall(dense, layout).any(axis=-1)
+
+
+def wall_clearance(q: np.ndarray, layout: MazeLayout) -> np.ndarray:
+    """(..., 2) D4RL-frame positions -> (...) distance to the nearest wall cell (the grid's
+    outside counts as wall), 0 inside one, capped at 1: walls beyond the 3 x 3 cells around a
+    position are at least 1 away. The ball's centre can come no closer than BALL_RADIUS."""
+    q = np.asarray(q, dtype=np.float64)
+    cell = layout.cell_of(q)  # (..., 2)
+    best = np.ones(q.shape[:-1])
+    for offset in np.ndindex(3, 3):
+        near = cell + np.asarray(offset) - 1  # (..., 2) a neighbouring cell
+        rows, cols = near[..., 0], near[..., 1]
+        inside = (rows >= 0) & (rows < layout.height) & (cols >= 0) & (cols < layout.width)
+        wall = np.ones(rows.shape, dtype=bool)
+        wall[inside] = layout.walls[rows[inside], cols[inside]]
+        lo = near - 0.5 - CENTER_OFFSET  # (..., 2) the cell's lower corner; it spans lo + [0, 1)
+        gap = np.maximum(np.maximum(lo - q, q - (lo + 1.0)), 0.0)  # (..., 2) per coordinate
+        best = np.where(wall, np.minimum(best, np.linalg.norm(gap, axis=-1)), best)
+    return best
+
+
+def chord_clearance(q: np.ndarray, layout: MazeLayout, points: int = 4 * CHORD_POINTS):
+    """(..., H, 2) position sequences -> (..., H - 1): the least wall clearance along chord j,
+    from position j to j + 1 (`points` evenly spaced, ends included). Below BALL_RADIUS the
+    ball cannot move along the chord: it clips a wall or a wall's corner."""
+    if q.ndim < 2 or q.shape[-1] != 2 or q.shape[-2] < 2:
+        raise CTPError(f"positions must have shape (..., H >= 2, 2), got {q.shape}")
+    w = np.linspace(0.0, 1.0, points)[:, None]  # (P, 1)
+    a, b = q[..., :-1, None, :], q[..., 1:, None, :]  # (..., H - 1, 1, 2) each
+    return wall_clearance(a + w * (b - a), layout).min(axis=-1)  # (..., H - 1, P) -> (..., H - 1)
 
 
 def reset_states(layout: MazeLayout, count: int, seed: int = 0) -> np.ndarray:

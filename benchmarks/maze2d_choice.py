@@ -8,9 +8,9 @@ along the way and where the ball stood still outside the goal. Every `--probe-ev
 state the agent was in is planned again by every setting (with that step's noise seed: for the
 setting that drove the trajectory, the decision it made there), and the candidates are measured
 against the maze: the cells from the goal of plan[1] (the state the inverse dynamics steers to),
-whether the first chord s -> plan[1] or any chord comes closer to a wall than the ball's
-radius (the ball cannot follow it: it cuts through a wall or clips a corner), and the length of
-the first jump, for the critic's choice and for the average candidate. One JSON per run under
+whether the first chord s -> plan[1] or any chord is blocked (comes closer to a wall than the
+ball's radius and than its start already is: it cuts through a wall or clips a corner; a ball
+pressed against a wall is not blocked by moving off it), and the length of the first jump, for the critic's choice and for the average candidate. One JSON per run under
 benchmarks/results/maze2d-choice/, the tables in benchmarks/results/maze2d-choice.md.
 
     python benchmarks/maze2d_choice.py --maze large --episodes 3 28 --runs \\
@@ -62,10 +62,13 @@ def runs_of(values) -> list[list[int]]:
     return out
 
 
-def longest_stay(cells_rc: np.ndarray, cells: np.ndarray, still: np.ndarray) -> dict | None:
+def longest_stay(
+    cells_rc: np.ndarray, cells: np.ndarray, still: np.ndarray, clearance: np.ndarray
+) -> dict | None:
     """The longest unbroken stay in one cell other than the goal cell: the cell (row, col), its
-    cells from the goal, the stay's first step and length, and the steps of it standing still.
-    cells_rc (T + 1, 2) the visited cells, cells (T + 1,) their cells from the goal."""
+    cells from the goal, the stay's first step and length, the steps of it standing still and
+    the ball's median wall clearance (about BALL_RADIUS: pressed against a wall). cells_rc
+    (T + 1, 2) the visited cells, cells and clearance (T + 1,) theirs."""
     key = cells_rc[:, 0] * 1000 + cells_rc[:, 1]  # (T + 1,) one integer per cell
     best, start = None, 0
     for _, count in runs_of(key):
@@ -76,6 +79,7 @@ def longest_stay(cells_rc: np.ndarray, cells: np.ndarray, still: np.ndarray) -> 
                 "first_step": start,
                 "steps": count,
                 "still": int(still[start : start + count].sum()),
+                "clearance": float(np.median(clearance[start : start + count])),
             }
         start += count
     return best
@@ -83,12 +87,15 @@ def longest_stay(cells_rc: np.ndarray, cells: np.ndarray, still: np.ndarray) -> 
 
 def trajectory_summary(observations: np.ndarray, layout, goal_radius: float) -> dict:
     """What one executed trajectory (T + 1, D) did: arrival, cells from the goal, stillness."""
+    from ctp.eval.maze_plans import wall_clearance
+
     q, v = observations[:, :2], observations[:, 2:4]  # (T + 1, 2) each
     cells = goal_distances(layout, q)  # (T + 1,)
     near = np.linalg.norm(q - layout.goal, axis=-1) <= goal_radius  # (T + 1,)
     still = (np.linalg.norm(v, axis=-1) < STILL_SPEED) & ~near
+    clearance = wall_clearance(q, layout)  # (T + 1,)
     return {
-        "longest_stay": longest_stay(layout.cell_of(q), cells, still),
+        "longest_stay": longest_stay(layout.cell_of(q), cells, still, clearance),
         "steps": len(observations) - 1,
         "arrival_step": int(np.argmax(near)) if near.any() else None,
         "start_cells": int(cells[0]),
@@ -103,12 +110,12 @@ def trajectory_summary(observations: np.ndarray, layout, goal_radius: float) -> 
 def candidate_measures(plans: np.ndarray, values: np.ndarray, best: int, layout) -> dict:
     """One decision's candidates (N, H, D raw) against the maze: for the critic's choice and on
     average over the N, plan[1]'s cells from the goal, the first chord and any chord blocked
-    (0 or 1: closer to a wall than the ball's radius), the first jump's length; and the chosen
+    (0 or 1: ctp.eval.maze_plans.chords_blocked), the first jump's length; and the chosen
     value minus the median value."""
-    from ctp.eval.maze_plans import BALL_RADIUS, chord_clearance
+    from ctp.eval.maze_plans import chords_blocked
 
     q = plans[:, :, :2]  # (N, H, 2)
-    blocked = chord_clearance(q, layout) < BALL_RADIUS  # (N, H - 1)
+    blocked = chords_blocked(q, layout)  # (N, H - 1)
     per = {
         "next_cells": goal_distances(layout, q[:, 1]).astype(float),  # (N,)
         "first_chord_blocked": blocked[:, 0].astype(float),
@@ -239,7 +246,8 @@ def _stay(stay: dict | None) -> str:
         return "-"
     return (
         f"cell ({stay['cell'][0]}, {stay['cell'][1]}), {stay['cells_from_goal']} from the goal: "
-        f"{stay['steps']} steps from step {stay['first_step']}, {stay['still']} still"
+        f"{stay['steps']} steps from step {stay['first_step']}, {stay['still']} still, "
+        f"{stay['clearance']:.2f} from a wall"
     )
 
 
@@ -261,12 +269,14 @@ def write_report() -> None:
         "marks a score that does not match the committed evaluation's). *Replays*: arrival",
         "step (first inside the goal disc), cells from the goal at the start, closest, at the",
         "end, steps inside the disc, steps standing still (|v| < 0.1) outside it, the longest",
-        "unbroken stay in one cell other than the goal's, and the cells",
+        "unbroken stay in one cell other than the goal's (with the ball's median distance from",
+        "a wall: 0.10 is pressed against one), and the cells",
         "from the goal along the way (value (steps), stays under 5 steps dropped). *Probes*:",
         "every few steps of a replay the state is planned again by every setting with that",
         "step's noise seed; chosen / mean over the N candidates of plan[1]'s cells from the",
-        "goal, of the first chord s -> plan[1] and of any chord passing closer to a wall than",
-        "the ball's radius 0.1 (through a wall or a corner: the ball cannot follow it), and",
+        "goal, of the first chord s -> plan[1] and of any chord being blocked (passing closer to",
+        "a wall than the ball's radius 0.1 and than its start is: through a wall or a corner),",
+        "and",
         "of the first jump's length; and the chosen value minus the median value.",
         "",
     ]

@@ -39,6 +39,7 @@ def test_a_trajectory_stuck_at_a_corner_then_arriving(bench):
     assert (row["start_cells"], row["closest_cells"], row["final_cells"]) == (1, 0, 0)
     assert row["steps_in_goal_disc"] == 44 - first_near + 1
     assert row["steps_still_outside_goal"] == 29  # steps 1 .. 29 (step 0 is the reset state)
+    assert row["longest_stay"].pop("clearance") == pytest.approx(0.3)  # wall (2, 2) below
     assert row["longest_stay"] == {
         "cell": [1, 2],
         "cells_from_goal": 1,

@@ -14,6 +14,7 @@ from ctp.eval.maze_plans import (
     check_plans,
     chord_clearance,
     chord_crossings,
+    chords_blocked,
     chords_in_wall,
     in_wall,
     reset_states,
@@ -63,6 +64,20 @@ def test_a_chord_clipping_a_corner_has_no_clearance_though_no_point_is_in_a_wall
     np.testing.assert_allclose(chord_clearance(np.stack([along, along]), UMAZE), [[0.3], [0.3]])
     with pytest.raises(CTPError, match="positions must have shape"):
         chord_clearance(np.zeros((3,)), UMAZE)
+
+
+def test_a_ball_against_a_wall_is_blocked_only_by_moving_into_it_or_a_corner():
+    # The ball rests against wall (2, 2) below, its centre 0.098 above q0 = 1.3 (in contact).
+    pressed = np.array([1.3 - 0.098, 2.0])
+    away = np.stack([pressed, [1.0, 2.0]])  # up, off the wall
+    along = np.stack([pressed, [1.3 - 0.098, 1.5]])  # sideways along it
+    into = np.stack([pressed, [1.6, 2.0]])  # down into the wall
+    corner = np.stack([pressed, [2.0, 2.9]])  # around the corner (1.3, 2.3), cutting it
+    paths = np.stack([away, along, into, corner])  # (4, 2, 2)
+    assert chords_blocked(paths, UMAZE)[:, 0].tolist() == [False, False, True, True]
+    assert (
+        chord_clearance(paths, UMAZE)[:2, 0] < BALL_RADIUS
+    ).all()  # a bare clearance test calls both blocked
 
 
 def test_reset_states_are_seeded_draws_near_free_cells():

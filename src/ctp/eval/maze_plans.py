@@ -84,6 +84,15 @@ def chord_clearance(q: np.ndarray, layout: MazeLayout, points: int = 4 * CHORD_P
     return wall_clearance(a + w * (b - a), layout).min(axis=-1)  # (..., H - 1, P) -> (..., H - 1)
 
 
+def chords_blocked(q: np.ndarray, layout: MazeLayout, tol: float = 0.01) -> np.ndarray:
+    """(..., H, 2) position sequences -> (..., H - 1) bool: chord j comes closer to a wall than
+    the ball can, BALL_RADIUS, and closer than its start point already is (less `tol`): it cuts
+    through a wall or clips a corner. A chord from a ball pressed against a wall (its centre a
+    radius away, or a hair less in contact) that moves off or along the wall is not blocked."""
+    start = wall_clearance(q[..., :-1, :], layout)  # (..., H - 1)
+    return chord_clearance(q, layout) < np.minimum(start, BALL_RADIUS) - tol
+
+
 def reset_states(layout: MazeLayout, count: int, seed: int = 0) -> np.ndarray:
     """(count, 4) float32 start states as D4RL's reset draws them: a uniform free cell's integer
     point + U(-0.1, 0.1) per coordinate, velocity ~ N(0, 0.1^2)."""

@@ -10,7 +10,8 @@ setting that drove the trajectory, the decision it made there), and the candidat
 against the maze: the cells from the goal of plan[1] (the state the inverse dynamics steers to),
 whether the first chord s -> plan[1] or any chord is blocked (comes closer to a wall than the
 ball's radius and than its start already is: it cuts through a wall or clips a corner; a ball
-pressed against a wall is not blocked by moving off it), and the length of the first jump, for the critic's choice and for the average candidate. One JSON per run under
+pressed against a wall is not blocked by moving off it), and the length of the first jump, for
+the critic's choice and for the average candidate. One JSON per maze under
 benchmarks/results/maze2d-choice/, the tables in benchmarks/results/maze2d-choice.md.
 
     python benchmarks/maze2d_choice.py --maze large --episodes 3 28 --runs \\
@@ -46,7 +47,8 @@ def label(sampler: str, steps: int, candidates: int) -> str:
 def parse_setting(text: str) -> tuple[str, int, int]:
     """'diffusion:20:50' -> ('diffusion', 20, 50)."""
     parts = text.split(":")
-    if len(parts) != 3 or parts[0] not in ("ctm", "diffusion") or not "".join(parts[1:]).isdigit():
+    positive = all(n.isdigit() and int(n) > 0 for n in parts[1:])
+    if len(parts) != 3 or parts[0] not in ("ctm", "diffusion") or not positive:
         raise ValueError(f"setting {text!r} is not sampler:steps:candidates (e.g. ctm:1:50)")
     return parts[0], int(parts[1]), int(parts[2])
 
@@ -241,7 +243,7 @@ def _path(runs: list[list[int]], limit: int = 24) -> str:
 
 
 def _stay(stay: dict | None) -> str:
-    """'cell (7, 8), 2 from the goal: 310 steps from step 90, 56 still'."""
+    """'cell (6, 8), 2 from the goal: 310 steps from step 90, 56 still, 0.10 from a wall'."""
     if stay is None:
         return "-"
     return (
@@ -270,14 +272,13 @@ def write_report() -> None:
         "step (first inside the goal disc), cells from the goal at the start, closest, at the",
         "end, steps inside the disc, steps standing still (|v| < 0.1) outside it, the longest",
         "unbroken stay in one cell other than the goal's (with the ball's median distance from",
-        "a wall: 0.10 is pressed against one), and the cells",
-        "from the goal along the way (value (steps), stays under 5 steps dropped). *Probes*:",
+        "a wall: 0.10 is pressed against one), and the cells from the goal along the way",
+        "(value (steps), stays under 5 steps dropped). *Probes*:",
         "every few steps of a replay the state is planned again by every setting with that",
         "step's noise seed; chosen / mean over the N candidates of plan[1]'s cells from the",
         "goal, of the first chord s -> plan[1] and of any chord being blocked (passing closer to",
         "a wall than the ball's radius 0.1 and than its start is: through a wall or a corner),",
-        "and",
-        "of the first jump's length; and the chosen value minus the median value.",
+        "and of the first jump's length; and the chosen value minus the median value.",
         "",
     ]
     for path in sorted(OUT.glob("*.json")):

@@ -60,8 +60,10 @@ def test_the_critic_choosing_the_corner_cut_is_counted_against_the_average(bench
     assert (m["chosen_next_cells"], m["mean_next_cells"]) == (1.0, 1.75)
     np.testing.assert_allclose(m["chosen_first_jump"], np.sqrt(2.0))
     assert m["value_chosen_minus_median"] == 1.5
-    with pytest.raises(ValueError, match="is not sampler:steps:candidates"):
-        bench.parse_setting("ctm:1")
+    for bad in ("ctm:1", "ctm:0:50", "heun:20:50", "ctm:1:x"):
+        with pytest.raises(ValueError, match="is not sampler:steps:candidates"):
+            bench.parse_setting(bad)
+    assert bench.parse_setting("diffusion:20:50") == ("diffusion", 20, 50)
 
 
 def test_replays_reproduce_the_evaluation_and_write_the_report(bench, tmp_path, umaze_dataset):

@@ -147,6 +147,22 @@ def test_parts_saved_before_the_key_named_workers_resume_as_one_worker(
     assert resumed["workers"] == 1
 
 
+def test_parts_saved_before_final_states_resume_with_none_for_their_episodes(
+    tmp_path, tiny_run, short_task, monkeypatch
+):
+    whole = _evaluate(tiny_run, tmp_path / "whole.json")
+    assert all(len(f) == 4 for f in whole["episode_final_states"])  # Maze2D (x, y, vx, vy)
+    out = tmp_path / "eval.json"
+    _stopped(tiny_run, out, monkeypatch)
+    (part,) = partial_dir(out).glob("part-*.json")
+    saved = json.loads(part.read_text())
+    del saved["run"]["final_states"]  # as the parts of the earlier version were written
+    part.write_text(json.dumps(saved))
+    resumed = _evaluate(tiny_run, out, resume=True)
+    assert resumed["episode_scores"] == whole["episode_scores"]
+    assert resumed["episode_final_states"] == [None, None, *whole["episode_final_states"][2:]]
+
+
 def test_a_bad_part_is_one_line_at_the_command_line(tmp_path, tiny_run, capsys):
     out = tmp_path / "eval.json"
     partial_dir(out).mkdir()

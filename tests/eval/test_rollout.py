@@ -79,6 +79,10 @@ def test_results_do_not_depend_on_num_envs_in_the_maze(fake_planner, pd_controll
     assert runs[1].first_rewards[0] == (int(hits[0]) + 1 if hits.size else None)
     assert runs[1].first_rewards == runs[3].first_rewards
     assert None in runs[1].first_rewards and any(t is not None for t in runs[1].first_rewards)
+    # Each episode's final state is the last observation of its executed trajectory.
+    assert runs[1].final_states == runs[3].final_states
+    assert runs[1].final_states[0] == runs[1].recordings[0].observations[-1].tolist()
+    assert len({tuple(f) for f in runs[1].final_states}) == 4
 
 
 def test_vector_envs_match_the_plain_list(fake_planner, use_countdown, monkeypatch):

@@ -93,7 +93,8 @@ def results_dict(
     `episode_returns` are the raw summed rewards R; `episode_scores` the D4RL normalised scores
     of task_score(R), whose mean ± s.e. is `normalized_score`. Maze2D results also carry
     `normalized_score_latched`, the same episodes under DV's accounting (`latched_return`).
-    `success_rate` is None when the environment reports no success signal (locomotion).
+    `episode_final_states` are the observations at each episode's end (None for episodes
+    resumed from a part that did not keep them). `success_rate` is None when the environment reports no success signal (locomotion).
     `decisions` counts planner calls (one call plans for every active environment at once);
     `latency_ms` summarises those calls.
     Keys of `extra` are added last and win over the computed ones.
@@ -124,6 +125,7 @@ def results_dict(
         "episode_lengths": [int(t) for t in run.lengths],
         "episode_successes": [bool(s) for s in run.successes],
         "episode_first_reward_steps": list(run.first_rewards),
+        "episode_final_states": list(run.final_states),
     }
     if run.score_mode == "sum" and env_id.startswith("maze2d"):
         latched = [

@@ -29,6 +29,7 @@ RUN_FILES = ("config.json", "normalizers.json")  # with every *.safetensors of t
 _SAVED = [f.name for f in dataclasses.fields(EvalRun) if f.name != "recordings"]
 PART_INFO = ("session", "episodes", "wall_seconds", "git_commit", "device", "command", "date")
 KEY_DEFAULTS = {"workers": 1}  # key entries added after parts were saved without them
+RUN_ADDED = ("final_states",)  # EvalRun lists added after parts were saved without them
 
 
 def partial_dir(out: Path) -> Path:
@@ -92,6 +93,9 @@ def _read_part(path: Path, key: dict[str, Any]) -> tuple[EvalRun, dict[str, Any]
             f"{path} evaluated {k}={part_key.get(k)!r}, this evaluation has {key.get(k)!r}: "
             f"delete {path.parent} to start again, or give the settings it was started with"
         )
+    for name in RUN_ADDED:
+        if name not in saved and isinstance(saved.get("episodes"), list):
+            saved[name] = [None] * len(saved["episodes"])
     try:
         run = EvalRun(**{name: saved[name] for name in _SAVED})
     except (KeyError, TypeError) as e:

@@ -75,7 +75,8 @@ class EvalRun:
     returns: summed rewards R; scores: task_score(R); normalized_scores: D4RL scores of those;
     successes: goal reached (info["success"] ever true) or, for kitchen, all four subtasks;
     first_rewards: the 1-based step of the episode's first positive reward (None if none);
-    has_success: whether the environment gives a success signal at all; latencies: seconds of
+    final_states: the observation (D,) at the episode's end (None where a part saved by an
+    earlier version did not keep it); has_success: whether the environment gives a success signal at all; latencies: seconds of
     every planner call; batch_sizes: environments planned for in each of those calls.
     """
 
@@ -90,6 +91,7 @@ class EvalRun:
     normalized_scores: list[float] = field(default_factory=list)
     successes: list[bool] = field(default_factory=list)
     first_rewards: list[int | None] = field(default_factory=list)
+    final_states: list[list[float] | None] = field(default_factory=list)
     has_success: bool = False
     lengths: list[int] = field(default_factory=list)
     latencies: list[float] = field(default_factory=list)
@@ -200,6 +202,9 @@ class _VectorPool:
         self.env.close()
 
 
+_Finished = tuple[float, bool, int, int | None, list[float]]  # R, success, length, hit, final
+
+
 @dataclass
 class _Trace:
     """The executed trajectory of one recorded episode, grown step by step."""
@@ -263,7 +268,7 @@ def evaluate(
     pool: _Pool = _VectorPool(task, E) if use_vector else _ListPool(task, E)
     run = EvalRun(task.name, task.score_mode, E, seed, goal_inpainting, episodes=ids)
     seeded = _takes_seeds(planner)
-    finished: dict[int, tuple[float, bool, int, int | None]] = {}
+    finished: dict[int, _Finished] = {}
     start_time = time.perf_counter()
     bar = tqdm(
         total=len(ids), desc=task.name, unit="episode", file=sys.stderr, disable=not progress
@@ -298,17 +303,17 @@ def _finished_run(
     run: EvalRun,
     task: TaskInfo,
     ids: list[int],
-    finished: dict[int, tuple[float, bool, int, int | None]],
+    finished: dict[int, _Finished],
     start_time: float,
 ) -> EvalRun:
     """`run` (its latencies, batch sizes and recordings) with the per-episode lists of `ids`."""
     done = dataclasses.replace(run, episodes=list(ids), recordings=list(run.recordings))
     for name in ("returns", "scores", "normalized_scores", "successes", "lengths"):
         setattr(done, name, [])
-    done.first_rewards = []
+    done.first_rewards, done.final_states = [], []
     done.latencies, done.batch_sizes = list(run.latencies), list(run.batch_sizes)
     for i in ids:
-        R, success, length, first_reward = finished[i]
+        R, success, length, first_reward, final_state = finished[i]
         score = task_score(R, task.score_mode)
         done.returns.append(R)
         done.scores.append(score)
@@ -316,6 +321,7 @@ def _finished_run(
         done.successes.append(success)
         done.lengths.append(length)
         done.first_rewards.append(first_reward)
+        done.final_states.append(final_state)
     done.has_success = run.has_success or task.score_mode == "kitchen"
     done.wall_seconds = time.perf_counter() - start_time
     return done
@@ -361,7 +367,8 @@ def merge_runs(parts: Sequence[EvalRun]) -> EvalRun:
         has_success=any(part.has_success for part in parts),
         wall_seconds=max(part.wall_seconds for part in parts),
     )
-    for name in ("returns", "scores", "normalized_scores", "successes", "lengths", "first_rewards"):
+    names = ("returns", "scores", "normalized_scores", "successes", "lengths", "first_rewards")
+    for name in (*names, "final_states"):
         setattr(merged, name, [getattr(part, name)[k] for _, part, k in rows])
     for part in parts:
         merged.latencies.extend(part.latencies)
@@ -388,7 +395,7 @@ def _run_batch(
     record: int,
     goal_inpainting: bool,
     run: EvalRun,
-    finished: dict[int, tuple[float, bool, int, int | None]],
+    finished: dict[int, _Finished],
     bar: tqdm,
     seeded: bool,
 ) -> list[_Trace]:
@@ -442,7 +449,8 @@ def _run_batch(
             if task.score_mode == "kitchen":
                 succeeded[row] = R >= KITCHEN_SUBTASKS
             hit = int(first_reward[row]) or None
-            finished[ids[row]] = (R, bool(succeeded[row]), t, hit)
+            final = [float(v) for v in obs[row]]
+            finished[ids[row]] = (R, bool(succeeded[row]), t, hit, final)
             bar.update(1)
     return list(traces.values())
 
@@ -464,7 +472,7 @@ def _recording(
     trace: _Trace,
     task: TaskInfo,
     planner: Any,
-    finished: dict[int, tuple[float, bool, int, int | None]],
+    finished: dict[int, _Finished],
 ) -> Recording:
     R = finished[trace.episode][0]
     return Recording(

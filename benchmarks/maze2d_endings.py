@@ -8,9 +8,10 @@ with `ctp evaluate ... --out benchmarks/results/maze2d-endings/<run>-<evaluation
 episode ends in the goal disc (within GOAL_RADIUS of the goal: D4RL's reward), or outside it
 having been in it before (it left), or without ever arriving. The endings outside the disc are
 counted by cell, with the cells from the goal, the ball's median distance from a wall
-(BALL_RADIUS 0.1: pressed against one) and its median speed. Each evaluation's per-episode
-scores of a rerun are compared with the committed evaluation of the same setting in
-results/maze2d on the episodes both ran (equal: the same episodes, now with their endings). The report is
+(BALL_RADIUS 0.1: pressed against one) and its median speed. A rerun's per-episode scores
+are compared with the committed evaluation of the same setting in results/maze2d on the
+episodes both ran: equal where the rerun drove the same episodes (on another CPU model a few
+diverge, float rounding amplified by the closed loop). The report is
 benchmarks/results/maze2d-endings.md.
 
     python benchmarks/maze2d_endings.py

@@ -94,7 +94,8 @@ def results_dict(
     of task_score(R), whose mean ± s.e. is `normalized_score`. Maze2D results also carry
     `normalized_score_latched`, the same episodes under DV's accounting (`latched_return`).
     `episode_final_states` are the observations at each episode's end (None for episodes
-    resumed from a part that did not keep them). `success_rate` is None when the environment reports no success signal (locomotion).
+    resumed from a part that did not keep them). `success_rate` is None when the environment
+    reports no success signal (locomotion).
     `decisions` counts planner calls (one call plans for every active environment at once);
     `latency_ms` summarises those calls.
     Keys of `extra` are added last and win over the computed ones.

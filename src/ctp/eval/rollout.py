@@ -76,8 +76,9 @@ class EvalRun:
     successes: goal reached (info["success"] ever true) or, for kitchen, all four subtasks;
     first_rewards: the 1-based step of the episode's first positive reward (None if none);
     final_states: the observation (D,) at the episode's end (None where a part saved by an
-    earlier version did not keep it); has_success: whether the environment gives a success signal at all; latencies: seconds of
-    every planner call; batch_sizes: environments planned for in each of those calls.
+    earlier version did not keep it); has_success: whether the environment gives a success
+    signal at all; latencies: seconds of every planner call; batch_sizes: environments planned
+    for in each of those calls.
     """
 
     env_id: str

@@ -145,12 +145,15 @@ def write_report() -> None:
         "cell. The *first jump* is the chord from the start to plan state 1, the pair the inverse",
         "dynamics acts on. *Valid*: the critic's chosen plan passes through no wall and comes",
         "within 0.5 of the goal; *first goal index*: the median plan index where it first does.",
+        "*Blocked* (checks run since 2026-12-18): a chord comes closer to a wall than the ball's",
+        "radius (0.1) and than its start already is, so it also counts the corners a chord clips",
+        "with no point inside a wall, which *through walls* misses (`chords_blocked`).",
         "A proxy for plan quality, not a score (docs/choices.md, 'Maze2D plans, checked').",
         "",
         "| run | planner | NFE | starts | states in walls | candidates through walls "
-        "| chosen through walls | chosen's first jump through a wall | chosen valid "
-        "| first goal index |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| chosen through walls | chosen's first jump through a wall | candidates blocked "
+        "| chosen blocked | chosen's first jump blocked | chosen valid | first goal index |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in plain:
         planner = "CTP" if r["sampler"] == "ctm" else "diffusion (Heun)"
@@ -158,6 +161,8 @@ def write_report() -> None:
             f"| {r['run']} | {planner} {r['steps']} | {r['nfe_per_decision']} | {r['starts']} "
             f"| {_pct(r['state_in_wall'])} | {_pct(r['plan_crosses_wall'])} "
             f"| {_pct(r['chosen_crosses_wall'])} | {_pct(r['chosen_first_jump_crosses_wall'])} "
+            f"| {_pct(r.get('plan_blocked'))} | {_pct(r.get('chosen_blocked'))} "
+            f"| {_pct(r.get('chosen_first_jump_blocked'))} "
             f"| {_pct(r['chosen_valid'])} | {_goal_index(r)} |"
         )
     if snaps:

@@ -46,7 +46,15 @@ def test_report_lists_checks_in_plan_order_with_snapshots_and_false_alarms(plans
     run = "maze2d-medium-v1-goal_inpainting"
     for name, obj in {
         f"{run}-diffusion-20": _check(run, "diffusion", 20, 0.28),
-        f"{run}-ctm-1": _check(run, "ctm", 1, 0.32),
+        f"{run}-ctm-1": _check(
+            run,
+            "ctm",
+            1,
+            0.32,
+            plan_blocked=0.8,
+            chosen_blocked=0.75,
+            chosen_first_jump_blocked=0.2,
+        ),
         f"{run}-diffusion-2": _check(run, "diffusion", 2, 0.0),
         f"{run}-teacher30000-snapshot5000-diffusion-20": _check(
             f"{run}-teacher30000", "diffusion", 20, 0.2, teacher_steps=5000, heads_from=run
@@ -69,8 +77,8 @@ def test_report_lists_checks_in_plan_order_with_snapshots_and_false_alarms(plans
         "diffusion (Heun) 2",
         "diffusion (Heun) 20",
     ]
-    assert rows[0].endswith("| 5 % | 70 % | 68 % | 10 % | 32 % | 12 |")
-    assert rows[1].endswith("| 0 % | – |")  # no chosen plan reached the goal
+    assert rows[0].endswith("| 5 % | 70 % | 68 % | 10 % | 80 % | 75 % | 20 % | 32 % | 12 |")
+    assert rows[1].endswith("| 10 % | – | – | – | 0 % | – |")  # checked before blocked; none valid
     assert f"| {run}-teacher30000 | 5000 | diffusion 20 | 70 % | 80 % | 10 % | 20 % | {run} |" in md
     assert "| maze2d-medium-v1 | 1000 | 0 % |" in md
     assert "Commits: abc. Machines: CPU. Dates: 2026-12-15 to 2026-12-15." in md

@@ -111,13 +111,13 @@ class _Identity:
 
 
 class ScriptedPlanner:
-    """Plans the same two candidates for every start: 0 through wall (2, 1), 1 along the U; the
-    critic picks `best`."""
+    """Plans the same two candidates for every start: 0 through wall (2, 1), 1 along the U (or
+    the `paths` (N, H, 2) given); the critic picks `best`."""
 
     sampler, steps, nfe_per_decision, candidates = "scripted", 1, 1, 2
 
-    def __init__(self, best: int, goal: np.ndarray | None):
-        self.best, self.goal = best, goal
+    def __init__(self, best: int, goal: np.ndarray | None, paths: list | None = None):
+        self.best, self.goal, self.paths = best, goal, paths
         self.models = SimpleNamespace(normalizers=SimpleNamespace(states=_Identity()))
         self.seeds: list[list[int]] = []
 
@@ -126,7 +126,7 @@ class ScriptedPlanner:
         E = len(observations)
         through = [[3.0, 1.0], [2.0, 1.0], [1.0, 1.0], [1.0, 1.0]]  # (2, 1) is a wall
         around = [[3.0, 1.0], [3.0, 3.0], [1.0, 3.0], [1.0, 1.0]]
-        pos = np.array([through, around])  # (2, H, 2)
+        pos = np.array(self.paths or [through, around])  # (N, H, 2)
         cand = np.concatenate([pos, np.zeros_like(pos)], axis=-1)  # (N, H, 4)
         cand = np.broadcast_to(cand, (E, *cand.shape)).copy()  # (E, N, H, 4)
         best = np.full(E, self.best)
@@ -153,11 +153,25 @@ def test_check_plans_counts_candidates_and_choices(goal):
     assert r["chosen_crosses_wall"] == 0.0 and r["chosen_valid"] == 1.0
     assert r["chosen_first_jump_crosses_wall"] == 0.0
     assert r["chosen_first_goal_index"] == 3.0 and r["starts"] == 5
+    assert r["plan_blocked"] == 0.5  # the ball's radius and corners counted: the same plans
+    assert r["chosen_blocked"] == r["chosen_first_jump_blocked"] == 0.0
     assert r["goal_inpainted"] is (goal is not None)
     wrong = check_plans(ScriptedPlanner(best=0, goal=goal), UMAZE, starts)
     assert wrong["chosen_crosses_wall"] == 1.0 and wrong["chosen_valid"] == 0.0
     assert wrong["chosen_first_jump_crosses_wall"] == 1.0
+    assert wrong["chosen_blocked"] == wrong["chosen_first_jump_blocked"] == 1.0
     assert wrong["chosen_reaches_goal"] == 1.0 and wrong["chosen_first_goal_index"] == 2.0
+
+
+def test_check_plans_sees_a_corner_cut_that_crosses_no_wall():
+    # (3, 3) -> (2, 3) -> (1, 2) -> (1, 1): the second chord clips the corner (1.3, 2.3).
+    cut = [[3.0, 3.0], [2.0, 3.0], [1.0, 2.0], [1.0, 1.0]]
+    around = [[3.0, 3.0], [2.0, 3.0], [1.0, 3.0], [1.0, 1.0]]
+    planner = ScriptedPlanner(best=0, goal=None, paths=[cut, around])
+    r = check_plans(planner, UMAZE, reset_states(UMAZE, 3))
+    assert r["plan_crosses_wall"] == r["chosen_crosses_wall"] == 0.0
+    assert r["plan_blocked"] == 0.5 and r["chosen_blocked"] == 1.0
+    assert r["chosen_first_jump_blocked"] == 0.0  # (3, 3) -> (2, 3) runs down the corridor
 
 
 def test_check_plans_on_a_real_planner_and_bad_starts(tiny_planner):

@@ -125,7 +125,9 @@ def check_plans(
     Returns shares over all candidates (states in a wall, excluding the given first and goal
     states; plans with a state in a wall; plans whose chords cross a wall), over the chosen
     plans (chords crossing a wall; the first chord, s to plan[1], which the inverse dynamics
-    acts on, crossing one; valid: no crossing and within GOAL_RADIUS of the goal), the
+    acts on, crossing one; valid: no crossing and within GOAL_RADIUS of the goal), the same
+    shares of candidates, chosen plans and chosen first chords *blocked* (`chords_blocked`:
+    the ball's radius and wall corners counted, which the crossing test misses), the
     median first index of a chosen plan within GOAL_RADIUS of the goal (reaching plans only),
     and the planner's sampler, steps, NFE, candidate count and the number of starts.
     """
@@ -135,6 +137,7 @@ def check_plans(
     goal = layout.goal  # (2,)
     inner = slice(1, -1) if planner.goal is not None else slice(1, None)  # states sampled freely
     state_hits, plan_hits, chord_hits, chosen_chords, first_jumps = [], [], [], [], []
+    plan_blocks, chosen_blocks, first_blocks = [], [], []
     reaches, arrivals = [], []
     for lo in range(0, len(starts), batch):
         obs = starts[lo : lo + batch]  # (E, obs_dim)
@@ -151,6 +154,10 @@ def check_plans(
         chords = chords_in_wall(chosen, layout)  # (E, H - 1)
         chosen_chords.append(chords.any(axis=-1))
         first_jumps.append(chords[:, 0])
+        plan_blocks.append(chords_blocked(q, layout).any(axis=-1).reshape(-1))  # (E * N,)
+        blocked = chords_blocked(chosen, layout)  # (E, H - 1)
+        chosen_blocks.append(blocked.any(axis=-1))
+        first_blocks.append(blocked[:, 0])
         near = np.linalg.norm(chosen - goal, axis=-1) <= GOAL_RADIUS  # (E, H)
         reaches.append(near.any(axis=-1))
         arrivals.extend(int(np.argmax(row)) for row in near if row.any())
@@ -167,6 +174,9 @@ def check_plans(
         "plan_crosses_wall": float(np.concatenate(chord_hits).mean()),
         "chosen_crosses_wall": float(crossing.mean()),
         "chosen_first_jump_crosses_wall": float(np.concatenate(first_jumps).mean()),
+        "plan_blocked": float(np.concatenate(plan_blocks).mean()),
+        "chosen_blocked": float(np.concatenate(chosen_blocks).mean()),
+        "chosen_first_jump_blocked": float(np.concatenate(first_blocks).mean()),
         "chosen_reaches_goal": float(reach.mean()),
         "chosen_valid": float((~crossing & reach).mean()),
         "chosen_first_goal_index": float(np.median(arrivals)) if arrivals else None,

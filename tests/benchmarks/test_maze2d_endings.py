@@ -85,7 +85,7 @@ def test_the_report_compares_with_the_committed_evaluation(bench, tmp_path):
     assert "| outside it, having arrived before | 1 | 40.0 |" in text
 
 
-def test_an_evaluation_without_final_states_is_one_line(bench, tmp_path, monkeypatch, capsys):
+def test_an_evaluation_without_final_states_is_one_line(bench, tmp_path, monkeypatch):
     old = _evaluation([1.0], [None], [None])
     del old["episode_final_states"]
     path = tmp_path / "maze2d-endings" / f"{RUN}-ctm-1.json"

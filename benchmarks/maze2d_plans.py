@@ -64,13 +64,17 @@ def _check(models, env_id: str, sampler: str, steps: int, starts: np.ndarray) ->
     return check_plans(planner, _layout(env_id), starts) | {"env": env_id, **provenance()}
 
 
-def check_run(name: str, env_id: str, evals: list[str], starts: np.ndarray) -> None:
+def check_run(
+    name: str, env_id: str, evals: list[str], starts: np.ndarray, rerun: bool = False
+) -> None:
+    """Each planner setting of `evals` on run `name`, skipping the checks already written
+    (all run again with `rerun`)."""
     from ctp.models import load_run
 
     models = load_run(CHECKPOINTS / name)
     for evaluation in evals:
         out = OUT / f"{name}-{evaluation}.json"
-        if out.is_file():
+        if out.is_file() and not rerun:
             continue
         sampler, steps = _split(evaluation)
         r = _check(models, env_id, sampler, steps, starts) | {"run": name}
@@ -248,6 +252,7 @@ def main() -> None:
     parser.add_argument("--snapshots", help="a benchmarks/maze2d_scale.py run folder name")
     parser.add_argument("--snapshot-steps", type=int, default=20, help="diffusion K")
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
+    parser.add_argument("--rerun", action="store_true", help="check again what is written")
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
     if not args.report_only:
@@ -268,7 +273,7 @@ def main() -> None:
             if args.runs:
                 names = [name for name in args.runs if name.startswith(env_id)]
             for name in names:
-                check_run(name, env_id, args.evals, starts)
+                check_run(name, env_id, args.evals, starts, args.rerun)
     write_report()
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from maze2d import RESULTS, _evaluation, _write
+from maze2d_choice import label as choice_label
 from maze2d_starts import goal_distances
 
 OUT = RESULTS / "maze2d-endings"  # reruns, with final states, of evaluations committed before
@@ -36,14 +37,8 @@ NAME = re.compile(r"^(?P<run>.+)-(?P<evaluation>ctm-\d+|diffusion-\d+)(?P<tail>-
 
 
 def label(r: dict) -> str:
-    """'CTP 1 step, 50 candidates' or 'diffusion K = 20, 1 candidate'."""
-    steps, n = int(r["steps"]), int(r["candidates"])
-    sampler = (
-        f"CTP {steps} step{'s' * (steps > 1)}"
-        if r["sampler"] == "ctm"
-        else f"diffusion K = {steps}"
-    )
-    return f"{sampler}, {n} candidate{'s' * (n > 1)}"
+    """'CTP 1 step, N = 50' or 'diffusion K = 20, N = 1' (maze2d_choice's labels)."""
+    return choice_label(r["sampler"], int(r["steps"]), int(r["candidates"]))
 
 
 def endings(r: dict) -> dict:

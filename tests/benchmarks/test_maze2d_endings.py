@@ -75,11 +75,11 @@ def test_the_report_compares_with_the_committed_evaluation(bench, tmp_path):
     (tmp_path / "maze2d" / f"{RUN}-ctm-2.json").write_text(json.dumps(kept))
     bench.write_report()
     text = (tmp_path / "maze2d-endings.md").read_text()
-    assert "## maze2d-umaze-v1, CTP 1 step, 50 candidates" in text
+    assert "## maze2d-umaze-v1, CTP 1 step, N = 50" in text
     assert "on 1 of the 2 episodes both ran" in text
-    assert "## maze2d-umaze-v1, CTP 2 steps, 50 candidates" in text
+    assert "## maze2d-umaze-v1, CTP 2 steps, N = 50" in text
     assert text.count("committed evaluation") == 2  # the reruns only, not the file in maze2d
-    assert "## maze2d-umaze-v1, diffusion K = 20, 1 candidate" in text
+    assert "## maze2d-umaze-v1, diffusion K = 20, N = 1" in text
     assert "no committed evaluation of this setting" in text
     assert "| (3, 1) | 6 | 2 | 0 | 0.0 | 0.35 | 0.00 |" in text
     assert "| outside it, having arrived before | 1 | 40.0 |" in text

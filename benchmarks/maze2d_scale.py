@@ -18,6 +18,10 @@ quality grows with the teacher's budget. Resumable like `ctp train`: re-run the 
     python benchmarks/maze2d_scale.py --maze large --teacher-steps 10000 \
         --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.05 --student-steps 1000 \
         --student-dsm-weight adaptive --critic-expectile 0.9
+    python benchmarks/maze2d_scale.py --maze umaze --teacher-steps 10000 \
+        --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.02 --student-steps 5000 \
+        --student-dsm-weight adaptive --absorbing-end --critic-steps 50000 \
+        --critic-from <the U-Maze headline set, whose student has 1000 steps>
 """
 
 from __future__ import annotations
@@ -138,6 +142,46 @@ def _reuse(source: Path, run_dir: Path, retrained: str) -> None:
             shutil.copy(source / name, run_dir / name)
 
 
+def _differing(a, b, prefix: str = "") -> list[str]:
+    """The dotted names of the fields where the frozen dataclasses `a` and `b` differ."""
+    from dataclasses import fields, is_dataclass
+
+    names = []
+    for f in fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if is_dataclass(x) and is_dataclass(y):
+            names += _differing(x, y, f"{prefix}{f.name}.")
+        elif x != y:
+            names.append(prefix + f.name)
+    return names
+
+
+def _critic_mismatch(critic_set: Path, source: Path, cfg) -> str | None:
+    """Why the critic of the set `critic_set` cannot stand in for the one `cfg` would fit on
+    the stages copied from `source`, in one line, or None when it can: trained as `cfg` trains
+    apart from the student (which the critic never reads), on data with `source`'s state and
+    action statistics."""
+    import json
+
+    from ctp.models import read_run_config
+
+    files = ("config.json", "normalizers.json", "critic.safetensors")
+    if not all((critic_set / name).is_file() for name in files):
+        return f"{critic_set} is not a set with a trained critic"
+    trained, _ = read_run_config(critic_set)
+    student = dict(student=trained.train.student, student_ema=trained.train.student_ema)
+    same_but_student = replace(
+        cfg, ctm=trained.ctm, train=replace(cfg.train, device=trained.train.device, **student)
+    )
+    differing = _differing(same_but_student, trained)
+    if differing:
+        return f"{critic_set} was trained with other {', '.join(differing)} than this run"
+    theirs, ours = (json.loads((d / "normalizers.json").read_text()) for d in (critic_set, source))
+    if any(theirs[k] != ours[k] for k in ("states", "actions")):
+        return f"{critic_set} was trained on data with other state or action statistics"
+    return None
+
+
 def _snapshot(run_dir: Path) -> int:
     """Copy the EMA teacher of the last checkpoint to snapshots/teacher-<step>.safetensors."""
     from ctp.models import build_teacher, read_run_config
@@ -249,6 +293,14 @@ def main() -> None:
         help="train.critic_expectile: retrain the critic alone, as --absorbing-end does, with "
         "an expectile loss of this tau in (0, 1) (0.5 is the presets' MSE)",
     )
+    parser.add_argument(
+        "--critic-from",
+        metavar="SET",
+        help="with --absorbing-end or --critic-*: copy the critic of the finished set SET "
+        "(under benchmarks/checkpoints/) instead of fitting it again, when SET trained it with "
+        "this run's settings on the same data; for a retrained student, this keeps the critic "
+        "the set it is compared with has",
+    )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--paths", choices=list(RUNS), default=DEFAULT_PATHS)
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
@@ -317,6 +369,8 @@ def main() -> None:
     refit_critic = refit_critic or args.critic_expectile is not None
     if refit_critic and id_steps is None:
         parser.error("--absorbing-end and --critic-* need --inverse-dynamics-steps")
+    if args.critic_from is not None and not refit_critic:
+        parser.error("--critic-from needs --absorbing-end or --critic-*")
     if args.absorbing_end:
         cfg = replace(cfg, data=replace(cfg.data, absorbing_end=True))
     critic = cfg.train.critic
@@ -359,7 +413,18 @@ def main() -> None:
         if not all((source / f"{k}.safetensors").is_file() for k in STAGES if k != alone):
             flag = "--student-steps" if alone == "student" else "--absorbing-end and --critic-*"
             parser.error(f"{source} is not trained: run without {flag} first")
+        critic_set = None if args.critic_from is None else CHECKPOINTS / args.critic_from
+        if critic_set is not None:
+            why_not = _critic_mismatch(critic_set, source, cfg)
+            if why_not is not None:
+                parser.error(f"--critic-from: {why_not}")
         _reuse(source, run_dir, retrained=alone)
+        if critic_set is not None:
+            import shutil
+
+            for name in ("normalizers.json", "critic.safetensors"):
+                if not (run_dir / name).is_file():
+                    shutil.copy(critic_set / name, run_dir / name)
     elif id_steps is not None:
         source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps)
         if args.teacher_steps == run_config(args.preset, env_id, args.paths).train.teacher.steps:

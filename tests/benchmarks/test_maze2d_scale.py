@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import sys
+from dataclasses import replace
 
 import pytest
 
@@ -197,3 +199,71 @@ def test_student_variants_need_student_steps(scale, monkeypatch, capsys):
         _main(scale, monkeypatch, "--student-steps", "1000", "--student-target-ema", "1")
     assert "--student-target-ema: target_ema=1.0 must be in [0, 1)" in capsys.readouterr().err
     assert scale.calls == []
+
+
+def _normalizers(return_max: float, state_max: float = 3.0) -> str:
+    states = {"kind": "minmax", "min": [0.5] * 4, "max": [state_max] * 4}
+    actions = {"kind": "minmax", "min": [-1.0] * 2, "max": [1.0] * 2}
+    body = dict(states=states, actions=actions, return_min=0.0, return_max=return_max)
+    return json.dumps(body)
+
+
+def test_critic_from_copies_a_critic_trained_the_same_way_but_for_the_student(
+    scale, monkeypatch, capsys
+):
+    student_set = scale.CHECKPOINTS / f"{SOURCE}-student5000-adaptivedsm"
+    student_set.mkdir(parents=True)
+    for name in STAGE_FILES:
+        (student_set / name).write_text(f"{name} of the student set")
+    (student_set / "normalizers.json").write_text(_normalizers(return_max=30.0))
+    refit = ["--student-steps", "5000", "--student-dsm-weight", "adaptive", "--absorbing-end"]
+    refit += ["--critic-steps", "50000"]
+    _main(scale, monkeypatch, *refit)  # fits the critic: its config is the one to match
+    ((cfg, (_, run_dir)),) = scale.calls
+    for path in run_dir.iterdir():
+        path.unlink()
+    run_dir.rmdir()
+    student = replace(cfg.train.student, steps=1000)
+    headline = scale.CHECKPOINTS / "headline"
+    headline.mkdir()
+    trained = replace(cfg, train=replace(cfg.train, student=student, device="cpu"))
+    (headline / "config.json").write_text(json.dumps({"config": json.loads(trained.to_json())}))
+    (headline / "normalizers.json").write_text(_normalizers(return_max=100.0))
+    (headline / "critic.safetensors").write_text("the headline critic")
+
+    _main(scale, monkeypatch, *refit, "--critic-from", "headline")
+    copied = {p.name: p.read_text() for p in run_dir.iterdir()}
+    kept = ["teacher.safetensors", "student.safetensors", "inverse_dynamics.safetensors"]
+    assert copied == {name: f"{name} of the student set" for name in kept} | {
+        "critic.safetensors": "the headline critic",
+        "normalizers.json": _normalizers(return_max=100.0),
+    }
+    assert scale.calls[-1][0] == cfg
+
+    other = replace(trained, train=replace(trained.train, critic=replace(cfg.train.critic, lr=1)))
+    (headline / "config.json").write_text(json.dumps({"config": json.loads(other.to_json())}))
+    twenty = [*refit[:-1], "20000"]
+    with pytest.raises(SystemExit) as err:
+        _main(scale, monkeypatch, *twenty, "--critic-from", "headline")
+    assert err.value.code == 2
+    assert (
+        f"--critic-from: {headline} was trained with other train.critic.steps, train.critic.lr "
+        "than this run" in capsys.readouterr().err
+    )
+    assert not (
+        scale.CHECKPOINTS / f"{SOURCE}-student5000-adaptivedsm-absorbing-critic20000"
+    ).exists()
+    (headline / "config.json").write_text(json.dumps({"config": json.loads(trained.to_json())}))
+    (headline / "normalizers.json").write_text(_normalizers(return_max=100.0, state_max=4.0))
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, *refit, "--critic-from", "headline")
+    assert "with other state or action statistics" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, *refit, "--critic-from", "missing")
+    assert f"{scale.CHECKPOINTS / 'missing'} is not a set with a trained critic" in (
+        capsys.readouterr().err
+    )
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, "--critic-from", "headline")
+    assert "--critic-from needs --absorbing-end or --critic-*" in capsys.readouterr().err
+    assert len(scale.calls) == 2

@@ -495,16 +495,32 @@ def teacher_source(name: str, one_candidate: bool = False) -> str | None:
     """The set a retrained student's set (`<source>-student<N>...`, maze2d_scale.py) copied its
     teacher, critic, inverse dynamics and normalisers from, when all four are byte-identical on
     disk: a diffusion evaluation, which reads no student, is then the same computation on both
-    and the source's stands for it. With `one_candidate` (a decision of one candidate never
-    consults the critic) the critic may differ, so a set whose critic alone was refitted
-    (`critic_source`) has its source too. None otherwise."""
+    and the source's stands for it; failing that, a set named as `name` but for the student's
+    step count whose four files are (`maze2d_scale.py --critic-from`). With `one_candidate` (a
+    decision of one candidate never consults the critic) the critic may differ, so a set whose
+    critic alone was refitted (`critic_source`) has its source too. None otherwise."""
     source = name.split("-student")[0]
     if one_candidate:
         source = CRITIC_VARIANT.sub("", source)
     if source == name:
         return None
     stages = [f for f in SHARED_STAGES if not (one_candidate and f == "critic.safetensors")]
-    return source if _same_files(name, source, stages, one_candidate) else None
+    for candidate in (source, *_student_siblings(name)):
+        if _same_files(name, candidate, stages, one_candidate):
+            return candidate
+    return None
+
+
+def _student_siblings(name: str) -> list[str]:
+    """The checkpoint sets named as `name` but for the student's step count, in name order."""
+    found = STUDENT_STEPS.search(name)
+    if found is None or not CHECKPOINTS.is_dir():
+        return []
+    head, tail = name[: found.start()], name[found.end() :]
+    pattern = re.compile(re.escape(head) + STUDENT_STEPS.pattern + re.escape(tail))
+    return sorted(
+        p.name for p in CHECKPOINTS.iterdir() if p.name != name and pattern.fullmatch(p.name)
+    )
 
 
 def one_candidate_source(name: str) -> str | None:
@@ -1121,6 +1137,7 @@ def _candidates_table(all_results: dict) -> list[str]:
     ]
 
 
+STUDENT_STEPS = re.compile(r"-student\d+")
 CRITIC_VARIANT = re.compile(r"(?:-absorbing)?(?:-critic\d+)?(?:-expectile\d+(?:\.\d+)?)?$")
 
 

@@ -416,6 +416,9 @@ def main() -> None:
         critic_set = None if args.critic_from is None else CHECKPOINTS / args.critic_from
         if critic_set is not None:
             why_not = _critic_mismatch(critic_set, source, cfg)
+            own, theirs = run_dir / "normalizers.json", critic_set / "normalizers.json"
+            if why_not is None and own.is_file() and own.read_bytes() != theirs.read_bytes():
+                why_not = f"{run_dir} already holds normalisers fitted for its own critic"
             if why_not is not None:
                 parser.error(f"--critic-from: {why_not}")
         _reuse(source, run_dir, retrained=alone)

@@ -239,6 +239,13 @@ def test_critic_from_copies_a_critic_trained_the_same_way_but_for_the_student(
         "normalizers.json": _normalizers(return_max=100.0),
     }
     assert scale.calls[-1][0] == cfg
+    (run_dir / "normalizers.json").write_text(_normalizers(return_max=30.0))
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, *refit, "--critic-from", "headline")
+    assert f"{run_dir} already holds normalisers fitted for its own critic" in (
+        capsys.readouterr().err
+    )
+    (run_dir / "normalizers.json").write_text(_normalizers(return_max=100.0))
 
     other = replace(trained, train=replace(trained.train, critic=replace(cfg.train.critic, lr=1)))
     (headline / "config.json").write_text(json.dumps({"config": json.loads(other.to_json())}))

@@ -495,8 +495,8 @@ def teacher_source(name: str, one_candidate: bool = False) -> str | None:
     """The set a retrained student's set (`<source>-student<N>...`, maze2d_scale.py) copied its
     teacher, critic, inverse dynamics and normalisers from, when all four are byte-identical on
     disk: a diffusion evaluation, which reads no student, is then the same computation on both
-    and the source's stands for it; failing that, a set named as `name` but for the student's
-    step count whose four files are (`maze2d_scale.py --critic-from`). With `one_candidate` (a
+    and the source's stands for it; failing that, a set of the same source and critic variant
+    but another student whose four files are (`maze2d_scale.py --critic-from`). With `one_candidate` (a
     decision of one candidate never consults the critic) the critic may differ, so a set whose
     critic alone was refitted (`critic_source`) has its source too. None otherwise."""
     source = name.split("-student")[0]
@@ -512,14 +512,15 @@ def teacher_source(name: str, one_candidate: bool = False) -> str | None:
 
 
 def _student_siblings(name: str) -> list[str]:
-    """The checkpoint sets named as `name` but for the student's step count, in name order."""
-    found = STUDENT_STEPS.search(name)
-    if found is None or not CHECKPOINTS.is_dir():
+    """The checkpoint sets with `name`'s source and critic variant (`CRITIC_VARIANT`) but
+    another student (`-student<N>...`), in name order."""
+    if "-student" not in name or not CHECKPOINTS.is_dir():
         return []
-    head, tail = name[: found.start()], name[found.end() :]
-    pattern = re.compile(re.escape(head) + STUDENT_STEPS.pattern + re.escape(tail))
+    head, critic = name.split("-student")[0] + "-student", CRITIC_VARIANT.search(name)[0]
     return sorted(
-        p.name for p in CHECKPOINTS.iterdir() if p.name != name and pattern.fullmatch(p.name)
+        p.name
+        for p in CHECKPOINTS.iterdir()
+        if p.name != name and p.name.startswith(head) and CRITIC_VARIANT.search(p.name)[0] == critic
     )
 
 
@@ -1137,7 +1138,6 @@ def _candidates_table(all_results: dict) -> list[str]:
     ]
 
 
-STUDENT_STEPS = re.compile(r"-student\d+")
 CRITIC_VARIANT = re.compile(r"(?:-absorbing)?(?:-critic\d+)?(?:-expectile\d+(?:\.\d+)?)?$")
 
 

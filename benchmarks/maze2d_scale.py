@@ -77,16 +77,16 @@ count from (now 50 000, docs/choices.md)."""
 
 def named_base(cfg):
     """The training a set's name counts from, unless it says otherwise (`-adaptivedsm`,
-    `-absorbing`, `-critic<N>`): the student's DSM loss weighted by a fixed lambda_DSM, returns
-    that stop at each episode's end, and at the `cpu` preset a critic of NAMED_CRITIC_STEPS
-    steps, as the `cpu` preset trained when the committed sets were made, so that the commands
-    recorded in them re-make them."""
+    `-dsm<lambda>`, `-absorbing`, `-critic<N>`): the student's DSM loss weighted by a fixed
+    lambda_DSM of 1, returns that stop at each episode's end, and at the `cpu` preset a critic
+    of NAMED_CRITIC_STEPS steps, as the `cpu` preset trained when the committed sets were made,
+    so that the commands recorded in them re-make them."""
     critic = cfg.train.critic
     if cfg.preset == "cpu":
         critic = replace(critic, steps=NAMED_CRITIC_STEPS)
     return replace(
         cfg,
-        ctm=replace(cfg.ctm, adaptive_dsm=False),
+        ctm=replace(cfg.ctm, adaptive_dsm=False, lambda_dsm=1.0),
         data=replace(cfg.data, absorbing_end=False),
         train=replace(cfg.train, critic=critic),
     )

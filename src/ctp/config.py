@@ -218,7 +218,7 @@ def preset(name: str, env_id: str) -> RunConfig:
     if name == "paper":
         return base
     if name == "cpu":
-        return _cpu(base)
+        return _cpu(base, task.cpu_lambda_dsm)
     if name == "demo":
         return _demo(base, maze2d=task.domain == "maze2d")
     if name == "tiny":
@@ -291,15 +291,15 @@ def check_maze2d_switches(cfg: RunConfig) -> None:
         raise CTPError(f"data.goal_inpainting is for Maze2D only, not {task.name}")
 
 
-def _cpu(base: RunConfig) -> RunConfig:
-    """About an hour per maze on 2 CPU cores (docs/presets.md)."""
+def _cpu(base: RunConfig, lambda_dsm: float | None) -> RunConfig:
+    """About an hour per maze on 2 CPU cores (docs/presets.md); the student's DSM loss weighted
+    adaptively, or by the task's fixed `lambda_dsm` where one was measured to plan better."""
+    adaptive = dict(adaptive_dsm=True) if lambda_dsm is None else dict(lambda_dsm=lambda_dsm)
     return replace(
         base,
         model=replace(base.model, d_model=96),
         edm=replace(base.edm, high_noise_fraction=0.5),
-        ctm=replace(
-            CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=700, adaptive_dsm=True
-        ),
+        ctm=replace(CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=700, **adaptive),
         train=replace(
             base.train,
             teacher=StageConfig(steps=10_000, lr=3e-4, batch_size=128),

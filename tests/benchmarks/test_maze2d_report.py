@@ -556,14 +556,16 @@ def test_a_retrained_students_set_borrows_diffusion_runs_only_with_byte_identica
     assert [r["sampler"] for r in bench._candidate_runs(variant)] == ["ctm"]
 
 
-def test_a_longer_student_with_the_critic_of_its_sibling_borrows_the_siblings_runs(bench):
+def test_another_student_with_the_critic_of_its_sibling_borrows_the_siblings_runs(bench):
     source = "maze2d-umaze-v1-goal_inpainting-teacher10000-id20000-idnoise0.02"
     headline = f"{source}-student1000-adaptivedsm-absorbing-critic50000"
     longer = f"{source}-student5000-adaptivedsm-absorbing-critic50000"
+    weak = f"{source}-student1000-dsm0.01-absorbing-critic50000"
     other = f"{source}-student5000-adaptivedsm-critic50000"  # another critic: not a sibling
-    _checkpoint_sets(bench, (source, headline, longer, other), own="student.safetensors")
+    _checkpoint_sets(bench, (source, headline, longer, weak, other), own="student.safetensors")
     (bench.CHECKPOINTS / source / "critic.safetensors").write_bytes(b"the 5 000-step critic")
-    assert bench._student_siblings(longer) == [headline]
+    assert bench._student_siblings(longer) == [headline, weak]
+    assert bench.teacher_source(weak) == headline  # the first sibling with the same files
     assert bench._student_siblings(source) == []
     _put(bench, f"{headline}-diffusion-20", _evaluation("diffusion", 20, 120.0, 30, 900.0))
     _put(bench, f"{longer}-ctm-1", _evaluation("ctm", 1, 125.0, 150, 900.0))

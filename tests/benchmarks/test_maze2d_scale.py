@@ -109,21 +109,31 @@ def test_names_count_from_the_committed_sets_training_and_the_preset_is_one_of_t
 ):
     preset = scale.run_config("cpu", "maze2d-umaze-v1", "goal_inpainting")
     assert preset.train.critic.steps == 50_000 and preset.data.absorbing_end
-    assert preset.ctm.adaptive_dsm
+    assert (preset.ctm.adaptive_dsm, preset.ctm.lambda_dsm) == (False, 0.01)  # U-Maze's own
     _finished_source(scale)
     adaptive = ["--student-steps", "1000", "--student-dsm-weight", "adaptive"]
+    weak = ["--student-steps", "1000", "--student-lambda-dsm", "0.01"]
     _main(scale, monkeypatch, "--student-steps", "1000")  # no other option: the named training
     _main(scale, monkeypatch, *adaptive)
-    student_set = scale.CHECKPOINTS / f"{SOURCE}-student1000-adaptivedsm"
-    for name in STAGE_FILES:
-        (student_set / name).write_text(f"{name} of the student set")
-    _main(scale, monkeypatch, *adaptive, "--absorbing-end", "--critic-steps", "50000")
-    (fixed, (_, fixed_dir)), _, (refit, (_, refit_dir)) = scale.calls
+    _main(scale, monkeypatch, *weak)
+    for variant in ("-adaptivedsm", "-dsm0.01"):
+        student_set = scale.CHECKPOINTS / f"{SOURCE}-student1000{variant}"
+        for name in STAGE_FILES:
+            (student_set / name).write_text(f"{name} of the student set")
+    refit = ["--absorbing-end", "--critic-steps", "50000"]
+    _main(scale, monkeypatch, *adaptive, *refit)
+    _main(scale, monkeypatch, *weak, *refit)
+    (fixed, (_, fixed_dir)), _, _, (other, (_, other_dir)), (own, (_, own_dir)) = scale.calls
     assert fixed_dir.name == f"{SOURCE}-student1000" and not fixed.ctm.adaptive_dsm
+    assert fixed.ctm.lambda_dsm == 1.0
     assert fixed.train.critic.steps == scale.NAMED_CRITIC_STEPS == 5_000
     assert not fixed.data.absorbing_end
-    assert refit_dir.name == f"{SOURCE}-student1000-adaptivedsm-absorbing-critic50000"
-    assert refit.trains_as(preset)  # the set the benchmark's headline rows read
+    assert other_dir.name == f"{SOURCE}-student1000-adaptivedsm-absorbing-critic50000"
+    assert own_dir.name == f"{SOURCE}-student1000-dsm0.01-absorbing-critic50000"
+    assert own.trains_as(preset)  # the set the benchmark's headline rows read
+    medium = scale.run_config("cpu", "maze2d-medium-v1", "goal_inpainting")
+    medium_like = replace(other, env_id=medium.env_id, train=medium.train, data=medium.data)
+    assert medium.ctm.adaptive_dsm and medium_like.trains_as(medium)  # elsewhere the adaptive
     paper = scale.run_config("paper", "maze2d-umaze-v1", "goal_inpainting")
     assert scale.named_base(paper).train.critic == paper.train.critic  # steps only at cpu
 

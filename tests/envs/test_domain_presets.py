@@ -58,3 +58,19 @@ def test_scaled_presets_keep_horizon_stride_and_steps(name: str) -> None:
         h, m, d, n = _settings(env_id, name)
         assert (h, m, n) == (H, M, N), (name, env_id)
         assert d == (1 if name == "tiny" else depth), (name, env_id)
+
+
+@pytest.mark.parametrize(
+    ("name", "env_id", "weight"),
+    [
+        ("cpu", "maze2d-umaze-v1", 0.01),  # the task's fixed weight, measured at that budget
+        ("cpu", "maze2d-medium-v1", "adaptive"),
+        ("cpu", "maze2d-large-v1", "adaptive"),
+        ("cpu", "hopper-medium-v2", "adaptive"),
+        ("paper", "maze2d-umaze-v1", 1.0),  # not measured at the paper's budget
+        ("demo", "maze2d-umaze-v1", 1.0),
+    ],
+)
+def test_the_students_dsm_weight_is_the_presets_or_the_tasks(name, env_id, weight) -> None:
+    ctm = preset(name, env_id).ctm
+    assert ("adaptive" if ctm.adaptive_dsm else ctm.lambda_dsm) == weight

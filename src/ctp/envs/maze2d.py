@@ -437,11 +437,19 @@ _SOURCES = {
     "aliases": "Minari's D4RL/pointmaze datasets (recorded in gymnasium-robotics' frame)",
     "inverse_dynamics_noise": "not in the paper; measured here per maze, 0.01 to 0.1 "
     "(docs/choices.md, 'Maze2D inverse dynamics, measured')",
+    "cpu_lambda_dsm": "not in the paper; measured here per maze at the cpu preset's budget "
+    "(docs/choices.md, 'CTM student losses at the `cpu` budget, measured')",
 }
 
 
 def _task(
-    name: str, maze: str, ref_min: float, ref_max: float, alias: str, id_noise: float
+    name: str,
+    maze: str,
+    ref_min: float,
+    ref_max: float,
+    alias: str,
+    id_noise: float,
+    cpu_lambda_dsm: float | None = None,
 ) -> TaskInfo:
     return TaskInfo(
         name=name,
@@ -458,6 +466,7 @@ def _task(
         inference_steps=1,
         gamma=0.99,
         inverse_dynamics_noise=id_noise,
+        cpu_lambda_dsm=cpu_lambda_dsm,
         score_mode="sum",
         aliases=(alias,),
         sources=dict(_SOURCES),
@@ -466,7 +475,7 @@ def _task(
 
 
 TASKS: tuple[TaskInfo, ...] = (
-    _task("maze2d-umaze-v1", "umaze", 23.85, 161.86, "D4RL/pointmaze/umaze-v2", 0.02),
+    _task("maze2d-umaze-v1", "umaze", 23.85, 161.86, "D4RL/pointmaze/umaze-v2", 0.02, 0.01),
     _task("maze2d-medium-v1", "medium", 13.13, 277.39, "D4RL/pointmaze/medium-v2", 0.02),
     _task("maze2d-large-v1", "large", 6.7, 273.99, "D4RL/pointmaze/large-v2", 0.05),
 )

@@ -46,6 +46,9 @@ class TaskInfo:
     # Std of the Gaussian noise on the normalised s_{k+M} the inverse dynamics trains on (the
     # presets' `train.inverse_dynamics_noise`; 0 where not measured).
     inverse_dynamics_noise: float = 0.0
+    # A fixed lambda_DSM for the `cpu` preset's student on this task instead of its adaptive
+    # weight (None: adaptive), where one was measured to plan better at that budget.
+    cpu_lambda_dsm: float | None = None
     score_mode: ScoreMode = "sum"  # sum of rewards | kitchen subtasks clipped to 4 | success 0/1
     aliases: tuple[str, ...] = ()  # Minari ids and other names for the same task
     sources: dict[str, str] = field(default_factory=dict)  # field -> where its value comes from

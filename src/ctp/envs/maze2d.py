@@ -438,7 +438,7 @@ _SOURCES = {
     "inverse_dynamics_noise": "not in the paper; measured here per maze, 0.01 to 0.1 "
     "(docs/choices.md, 'Maze2D inverse dynamics, measured')",
     "cpu_lambda_dsm": "not in the paper; measured here per maze at the cpu preset's budget "
-    "(docs/choices.md, 'CTM student losses at the `cpu` budget, measured')",
+    "(docs/choices.md, 'The student under the `cpu` preset's critic, measured')",
 }
 
 

@@ -496,9 +496,10 @@ def teacher_source(name: str, one_candidate: bool = False) -> str | None:
     teacher, critic, inverse dynamics and normalisers from, when all four are byte-identical on
     disk: a diffusion evaluation, which reads no student, is then the same computation on both
     and the source's stands for it; failing that, a set of the same source and critic variant
-    but another student whose four files are (`maze2d_scale.py --critic-from`). With `one_candidate` (a
-    decision of one candidate never consults the critic) the critic may differ, so a set whose
-    critic alone was refitted (`critic_source`) has its source too. None otherwise."""
+    but another student whose four files are (`maze2d_scale.py --critic-from`). With
+    `one_candidate` (a decision of one candidate never consults the critic) the critic may
+    differ, so a set whose critic alone was refitted (`critic_source`) has its source too.
+    None otherwise."""
     source = name.split("-student")[0]
     if one_candidate:
         source = CRITIC_VARIANT.sub("", source)

@@ -752,11 +752,18 @@ def write_report() -> None:
 def _retrained(all_results: dict, name: str, suffix: str, what: str) -> str:
     """CTP 1 step of `name` with one stage retrained (the sets `<name>-<suffix><Z>`,
     maze2d_scale.py: `idseed`, the inverse dynamics on seed Z; `student`, the student for Z
-    steps), in the order of Z; each cell names Z through the format string `what`."""
-    pattern = re.compile(re.escape(name) + "-" + suffix + r"(\d+)")
+    steps), in the order of Z; each cell names Z through the format string `what`. When `name`
+    is itself a retrained student's set (`...-student<N>...`), `student` also takes the sets
+    named as it is but for a larger N: the same student settings distilled longer."""
+    patterns = [(re.compile(re.escape(name) + "-" + suffix + r"(\d+)"), 0)]
+    if suffix == "student" and (own := re.search(r"-student(\d+)", name)):
+        head, tail = re.escape(name[: own.start()]), re.escape(name[own.end() :])
+        patterns.append((re.compile(head + r"-student(\d+)" + tail), int(own[1])))
     cells = []
     for other, results in all_results.items():
-        m = pattern.fullmatch(other)
+        m = next(
+            (m for p, above in patterns if (m := p.fullmatch(other)) and int(m[1]) > above), None
+        )
         if m is None:
             continue
         ctp = next((r for r in results if (r["sampler"], r["steps"]) == ("ctm", 1)), None)

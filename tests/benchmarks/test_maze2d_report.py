@@ -322,6 +322,28 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     assert [r["steps"] for r in report["evaluations"][chosen]] == [1, 2]  # re-runs kept apart
 
 
+def test_a_retrained_students_headline_counts_its_siblings_distilled_longer_alone(bench):
+    head = "maze2d-large-v1-goal_inpainting-teacher10000-id20000-idnoise0.05"
+    name = f"{head}-student1000-adaptivedsm-absorbing-critic50000"
+
+    def ctp(score: float) -> list[dict]:
+        return [_evaluation("ctm", 1, score, 150, 900.0)]
+
+    results = {
+        name: ctp(138.0),
+        f"{head}-student2000-adaptivedsm-absorbing-critic50000": ctp(35.0),  # longer: counted
+        f"{head}-student500-adaptivedsm-absorbing-critic50000": ctp(120.0),  # shorter
+        f"{head}-student5000-dsm0.01-absorbing-critic50000": ctp(10.0),  # another DSM weight
+        f"{head}-student2000-adaptivedsm": ctp(99.0),  # another critic
+        f"{name}-student3000": ctp(50.0),  # retrained on top of the headline set itself
+    }
+    cell = bench._retrained(results, name, "student", "{:,} student steps")
+    assert (
+        cell == "35.0 ± 2.0 (n=150, 2,000 student steps); 50.0 ± 2.0 (n=150, 3,000 student steps)"
+    )
+    assert bench._retrained(results, head, "student", "{:,} student steps") == "not run"
+
+
 def test_the_script_evaluates_the_set_trained_as_it_trains_and_names_reseeded_runs(
     bench, tmp_path, monkeypatch
 ):

@@ -159,8 +159,8 @@ def _differing(a, b, prefix: str = "") -> list[str]:
 def _critic_mismatch(critic_set: Path, source: Path, cfg) -> str | None:
     """Why the critic of the set `critic_set` cannot stand in for the one `cfg` would fit on
     the stages copied from `source`, in one line, or None when it can: trained as `cfg` trains
-    apart from the student (which the critic never reads), on data with `source`'s state and
-    action statistics."""
+    apart from the student and the teacher's schedule (the critic reads neither network, only
+    the data's windows), on data with `source`'s state and action statistics."""
     import json
 
     from ctp.models import read_run_config
@@ -169,11 +169,12 @@ def _critic_mismatch(critic_set: Path, source: Path, cfg) -> str | None:
     if not all((critic_set / name).is_file() for name in files):
         return f"{critic_set} is not a set with a trained critic"
     trained, _ = read_run_config(critic_set)
-    student = dict(student=trained.train.student, student_ema=trained.train.student_ema)
-    same_but_student = replace(
-        cfg, ctm=trained.ctm, train=replace(cfg.train, device=trained.train.device, **student)
+    networks = dict(student=trained.train.student, student_ema=trained.train.student_ema)
+    networks |= dict(teacher=trained.train.teacher, teacher_ema=trained.train.teacher_ema)
+    same_but_networks = replace(
+        cfg, ctm=trained.ctm, train=replace(cfg.train, device=trained.train.device, **networks)
     )
-    differing = _differing(same_but_student, trained)
+    differing = _differing(same_but_networks, trained)
     if differing:
         return f"{critic_set} was trained with other {', '.join(differing)} than this run"
     theirs, ours = (json.loads((d / "normalizers.json").read_text()) for d in (critic_set, source))
@@ -298,8 +299,9 @@ def main() -> None:
         metavar="SET",
         help="with --absorbing-end or --critic-*: copy the critic of the finished set SET "
         "(under benchmarks/checkpoints/) instead of fitting it again, when SET trained it with "
-        "this run's settings on the same data; for a retrained student, this keeps the critic "
-        "the set it is compared with has",
+        "this run's settings on the same data (its teacher's and student's may differ); for a "
+        "retrained student or a longer teacher, this keeps the critic the set it is compared "
+        "with has",
     )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--paths", choices=list(RUNS), default=DEFAULT_PATHS)

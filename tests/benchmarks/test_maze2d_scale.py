@@ -249,6 +249,14 @@ def test_critic_from_copies_a_critic_trained_the_same_way_but_for_the_student(
         "normalizers.json": _normalizers(return_max=100.0),
     }
     assert scale.calls[-1][0] == cfg
+    for path in run_dir.iterdir():
+        path.unlink()
+    longer = replace(trained.train.teacher, steps=30000)
+    teacher_set = replace(trained, train=replace(trained.train, teacher=longer, teacher_ema=0.99))
+    (headline / "config.json").write_text(json.dumps({"config": json.loads(teacher_set.to_json())}))
+    _main(scale, monkeypatch, *refit, "--critic-from", "headline")  # the critic reads no teacher
+    assert (run_dir / "critic.safetensors").read_text() == "the headline critic"
+    (headline / "config.json").write_text(json.dumps({"config": json.loads(trained.to_json())}))
     (run_dir / "normalizers.json").write_text(_normalizers(return_max=30.0))
     with pytest.raises(SystemExit):
         _main(scale, monkeypatch, *refit, "--critic-from", "headline")
@@ -283,4 +291,4 @@ def test_critic_from_copies_a_critic_trained_the_same_way_but_for_the_student(
     with pytest.raises(SystemExit):
         _main(scale, monkeypatch, "--critic-from", "headline")
     assert "--critic-from needs --absorbing-end or --critic-*" in capsys.readouterr().err
-    assert len(scale.calls) == 2
+    assert len(scale.calls) == 3

@@ -22,6 +22,11 @@ quality grows with the teacher's budget. Resumable like `ctp train`: re-run the 
         --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.02 --student-steps 5000 \
         --student-dsm-weight adaptive --absorbing-end --critic-steps 50000 \
         --critic-from <the U-Maze headline set, whose student has 1000 steps>
+    python benchmarks/maze2d_scale.py --maze large --teacher-steps 30000
+    python benchmarks/maze2d_scale.py --maze large --teacher-steps 30000 \
+        --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.05 --student-steps 1000 \
+        --student-dsm-weight adaptive --absorbing-end --critic-steps 50000 \
+        --heads-from <the Large headline set, whose teacher has 10000 steps>
 """
 
 from __future__ import annotations
@@ -156,18 +161,19 @@ def _differing(a, b, prefix: str = "") -> list[str]:
     return names
 
 
-def _critic_mismatch(critic_set: Path, source: Path, cfg) -> str | None:
-    """Why the critic of the set `critic_set` cannot stand in for the one `cfg` would fit on
-    the stages copied from `source`, in one line, or None when it can: trained as `cfg` trains
-    apart from the student and the teacher's schedule (the critic reads neither network, only
-    the data's windows), on data with `source`'s state and action statistics."""
+def _critic_mismatch(critic_set: Path, source: Path, cfg, heads: tuple = ("critic",)) -> str | None:
+    """Why the `heads` (the critic, or also the inverse dynamics) of the set `critic_set`
+    cannot stand in for the ones `cfg` would fit beside the stages copied from `source`, in one
+    line, or None when they can: trained as `cfg` trains apart from the student and the
+    teacher's schedule (neither head reads either network, only the data's windows), on data
+    with `source`'s state and action statistics."""
     import json
 
     from ctp.models import read_run_config
 
-    files = ("config.json", "normalizers.json", "critic.safetensors")
+    files = ("config.json", "normalizers.json", *(f"{k}.safetensors" for k in heads))
     if not all((critic_set / name).is_file() for name in files):
-        return f"{critic_set} is not a set with a trained critic"
+        return f"{critic_set} is not a set with a trained {' and '.join(heads).replace('_', ' ')}"
     trained, _ = read_run_config(critic_set)
     networks = dict(student=trained.train.student, student_ema=trained.train.student_ema)
     networks |= dict(teacher=trained.train.teacher, teacher_ema=trained.train.teacher_ema)
@@ -181,6 +187,13 @@ def _critic_mismatch(critic_set: Path, source: Path, cfg) -> str | None:
     if any(theirs[k] != ours[k] for k in ("states", "actions")):
         return f"{critic_set} was trained on data with other state or action statistics"
     return None
+
+
+def _teacher_set(preset: str, env_id: str, paths: str, teacher_steps: int) -> Path:
+    """The run with `--teacher-steps` alone: the preset's own set at the preset's steps."""
+    if teacher_steps == run_config(preset, env_id, paths).train.teacher.steps:
+        return CHECKPOINTS / run_name(env_id, paths)
+    return CHECKPOINTS / scaled_name(env_id, paths, teacher_steps)
 
 
 def _snapshot(run_dir: Path) -> int:
@@ -303,6 +316,15 @@ def main() -> None:
         "retrained student or a longer teacher, this keeps the critic the set it is compared "
         "with has",
     )
+    parser.add_argument(
+        "--heads-from",
+        metavar="SET",
+        help="with --student-steps: copy the inverse dynamics and the critic of the finished set "
+        "SET (under benchmarks/checkpoints/) when SET trained them with this run's settings on "
+        "the same data, and distil the student from the teacher of the run with --teacher-steps "
+        "alone (its teacher trained; the rest of that run may be unfinished); for a longer "
+        "teacher, this keeps the heads of the set it is compared with, byte for byte",
+    )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--paths", choices=list(RUNS), default=DEFAULT_PATHS)
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
@@ -404,7 +426,33 @@ def main() -> None:
     )
     run_dir = CHECKPOINTS / name
     alone = "critic" if refit_critic else "student" if student_steps is not None else None
-    if alone is not None:
+    if args.heads_from is not None:
+        if student_steps is None:
+            parser.error("--heads-from needs --student-steps")
+        if args.critic_from is not None:
+            parser.error("--heads-from copies the critic too: leave out --critic-from")
+        teacher_set = _teacher_set(args.preset, env_id, args.paths, args.teacher_steps)
+        if not all(
+            (teacher_set / f).is_file() for f in ("teacher.safetensors", "normalizers.json")
+        ):
+            parser.error(f"--heads-from: {teacher_set} has no trained teacher: run it first")
+        heads_set = CHECKPOINTS / args.heads_from
+        why_not = _critic_mismatch(heads_set, teacher_set, cfg, ("inverse_dynamics", "critic"))
+        own, theirs = run_dir / "normalizers.json", heads_set / "normalizers.json"
+        if why_not is None and own.is_file() and own.read_bytes() != theirs.read_bytes():
+            why_not = f"{run_dir} already holds normalisers fitted for its own heads"
+        if why_not is not None:
+            parser.error(f"--heads-from: {why_not}")
+        import shutil
+
+        run_dir.mkdir(parents=True, exist_ok=True)
+        copies = [(teacher_set, "teacher.safetensors")]
+        copies += [(heads_set, f) for f in ("normalizers.json", "inverse_dynamics.safetensors")]
+        copies += [(heads_set, "critic.safetensors")]
+        for folder, file in copies:
+            if not (run_dir / file).is_file():
+                shutil.copy(folder / file, run_dir / file)
+    elif alone is not None:
         # A refitted critic sits on the set the other options name, a retrained student's too.
         student_set = (student_steps, False, variant) if alone == "critic" else ()
         source = CHECKPOINTS / scaled_name(
@@ -431,9 +479,7 @@ def main() -> None:
                 if not (run_dir / name).is_file():
                     shutil.copy(critic_set / name, run_dir / name)
     elif id_steps is not None:
-        source = CHECKPOINTS / scaled_name(env_id, args.paths, args.teacher_steps)
-        if args.teacher_steps == run_config(args.preset, env_id, args.paths).train.teacher.steps:
-            source = CHECKPOINTS / run_name(env_id, args.paths)  # the preset's own set
+        source = _teacher_set(args.preset, env_id, args.paths, args.teacher_steps)
         if not (source / "critic.safetensors").is_file():
             parser.error(f"{source} is not trained: run without --inverse-dynamics-steps first")
         _reuse(source, run_dir, retrained="inverse_dynamics")

@@ -292,3 +292,71 @@ def test_critic_from_copies_a_critic_trained_the_same_way_but_for_the_student(
         _main(scale, monkeypatch, "--critic-from", "headline")
     assert "--critic-from needs --absorbing-end or --critic-*" in capsys.readouterr().err
     assert len(scale.calls) == 3
+
+
+def test_heads_from_distils_a_student_from_the_teacher_run_beside_another_sets_heads(
+    scale, monkeypatch, capsys
+):
+    student_set = scale.CHECKPOINTS / f"{SOURCE}-student5000-adaptivedsm"
+    student_set.mkdir(parents=True)
+    for name in STAGE_FILES:
+        (student_set / name).write_text(f"{name} of the student set")
+    (student_set / "normalizers.json").write_text(_normalizers(return_max=30.0))
+    refit = ["--student-steps", "5000", "--student-dsm-weight", "adaptive", "--absorbing-end"]
+    refit += ["--critic-steps", "50000"]
+    _main(scale, monkeypatch, *refit)  # the chain's last link: its config is the one to match
+    ((cfg, (_, run_dir)),) = scale.calls
+    for path in run_dir.iterdir():
+        path.unlink()
+    run_dir.rmdir()
+    teacher_set = scale.CHECKPOINTS / "maze2d-umaze-v1-goal_inpainting"  # the preset's steps
+    teacher_set.mkdir()
+    (teacher_set / "teacher.safetensors").write_text("the teacher run's teacher")
+    (teacher_set / "normalizers.json").write_text(_normalizers(return_max=5.0))
+    headline = scale.CHECKPOINTS / "headline"
+    headline.mkdir()
+    networks = dict(student=replace(cfg.train.student, steps=1000), device="cpu")
+    networks |= dict(teacher=replace(cfg.train.teacher, steps=3000))
+    trained = replace(cfg, train=replace(cfg.train, **networks))
+    (headline / "config.json").write_text(json.dumps({"config": json.loads(trained.to_json())}))
+    (headline / "normalizers.json").write_text(_normalizers(return_max=100.0))
+    (headline / "critic.safetensors").write_text("the headline critic")
+    with pytest.raises(SystemExit) as err:
+        _main(scale, monkeypatch, *refit, "--heads-from", "headline")
+    assert err.value.code == 2
+    assert f"{headline} is not a set with a trained inverse dynamics and critic" in (
+        capsys.readouterr().err
+    )
+    (headline / "inverse_dynamics.safetensors").write_text("the headline inverse dynamics")
+
+    _main(scale, monkeypatch, *refit, "--heads-from", "headline")
+    copied = {p.name: p.read_text() for p in run_dir.iterdir()}
+    assert copied == {
+        "teacher.safetensors": "the teacher run's teacher",
+        "inverse_dynamics.safetensors": "the headline inverse dynamics",
+        "critic.safetensors": "the headline critic",
+        "normalizers.json": _normalizers(return_max=100.0),
+    }
+    assert scale.calls[-1][0] == cfg and scale.calls[-1][1][1] == run_dir  # trains the student
+
+    for path in run_dir.iterdir():
+        path.unlink()
+    noisier = replace(trained, train=replace(trained.train, inverse_dynamics_noise=0.05))
+    (headline / "config.json").write_text(json.dumps({"config": json.loads(noisier.to_json())}))
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, *refit, "--heads-from", "headline")
+    assert "was trained with other train.inverse_dynamics_noise than this run" in (
+        capsys.readouterr().err
+    )
+    (headline / "config.json").write_text(json.dumps({"config": json.loads(trained.to_json())}))
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, *refit, "--heads-from", "headline", "--critic-from", "headline")
+    assert "leave out --critic-from" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, "--absorbing-end", "--heads-from", "headline")
+    assert "--heads-from needs --student-steps" in capsys.readouterr().err
+    (teacher_set / "teacher.safetensors").unlink()
+    with pytest.raises(SystemExit):
+        _main(scale, monkeypatch, *refit, "--heads-from", "headline")
+    assert f"--heads-from: {teacher_set} has no trained teacher" in capsys.readouterr().err
+    assert list(run_dir.iterdir()) == [] and len(scale.calls) == 2

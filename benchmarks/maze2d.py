@@ -753,12 +753,13 @@ def _retrained(all_results: dict, name: str, suffix: str, what: str) -> str:
     """CTP 1 step of `name` with one stage retrained (the sets `<name>-<suffix><Z>`,
     maze2d_scale.py: `idseed`, the inverse dynamics on seed Z; `student`, the student for Z
     steps), in the order of Z; each cell names Z through the format string `what`. When `name`
-    is itself a retrained student's set (`...-student<N>...`), `student` also takes the sets
-    named as it is but for a larger N: the same student settings distilled longer."""
+    itself counts that stage's steps (`...-student<N>...`, `...-teacher<N>...`), `student` and
+    `teacher` also take the sets named as it is but for a larger N: the same settings trained
+    longer (for `teacher`, maze2d_scale.py's `--heads-from`: its student distilled again)."""
     patterns = [(re.compile(re.escape(name) + "-" + suffix + r"(\d+)"), 0)]
-    if suffix == "student" and (own := re.search(r"-student(\d+)", name)):
+    if suffix in ("student", "teacher") and (own := re.search(rf"-{suffix}(\d+)", name)):
         head, tail = re.escape(name[: own.start()]), re.escape(name[own.end() :])
-        patterns.append((re.compile(head + r"-student(\d+)" + tail), int(own[1])))
+        patterns.append((re.compile(head + rf"-{suffix}(\d+)" + tail), int(own[1])))
     cells = []
     for other, results in all_results.items():
         m = next(
@@ -844,17 +845,17 @@ def _one_candidate_table(all_results: dict) -> list[str]:
 def _headline(all_results: dict, headline: dict) -> list[str]:
     """One row per maze: its preset set's CTP 1 and 2 steps and diffusion K = 20, CTP 1 step
     re-run on other start seeds, with the inverse dynamics retrained on other seeds, with the
-    student distilled for longer and with one candidate, diffusion K = 20 with one candidate,
-    beside the paper's numbers."""
+    student distilled for longer, with the teacher trained longer and with one candidate,
+    diffusion K = 20 with one candidate, beside the paper's numbers."""
     lines = [
-        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 1 step, student distilled longer (ours) | CTP 1 step, one candidate (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | diffusion K=20, one candidate (ours) | paper CTP | paper Diffuser | paper RACTD |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 1 step, student distilled longer (ours) | CTP 1 step, teacher trained longer (ours) | CTP 1 step, one candidate (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | diffusion K=20, one candidate (ours) | paper CTP | paper Diffuser | paper RACTD |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id in MAZES.values():
         p = PAPER[env_id]
         name = headline.get(env_id)
         if name is None:
-            cells = ["no committed set trains as the preset does today", *["-"] * 8]
+            cells = ["no committed set trains as the preset does today", *["-"] * 9]
         else:
             by = {(r["sampler"], r["steps"]): r for r in all_results.get(name, [])}
             sweep = _one_candidate_sweep(name)
@@ -868,6 +869,7 @@ def _headline(all_results: dict, headline: dict) -> list[str]:
                 reseeded or "not run",
                 _retrained(all_results, name, "idseed", "seed {:,}"),
                 _retrained(all_results, name, "student", "{:,} student steps"),
+                _retrained(all_results, name, "teacher", "{:,} teacher steps"),
                 _one_candidate(name),
                 *(_cell(by, key) for key in [("ctm", 2), ("diffusion", 20)]),
                 _cell(sweep, "diffusion-20"),

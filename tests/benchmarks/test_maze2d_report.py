@@ -267,7 +267,7 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
         f"| maze2d-umaze-v1 | `{chosen}` | 140.0 ± 2.0 (n=150) | 150.0 ± 2.0 (n=30, seeds 200-229); "
         "110.0 ± 2.0 (n=150, seeds 1000-1149) | 60.0 ± 2.0 (n=150, seed 3); 30.0 ± 2.0 (n=150, "
         "seed 12) | 147.0 ± 2.0 (n=150, 5,000 student steps); 155.0 ± 2.0 (n=150, 20,000 "
-        "student steps) | 152.0 ± 2.0 (n=150, seeds 0-149) | 145.0 ± 2.0 (n=150) | not run | "
+        "student steps) | not run | 152.0 ± 2.0 (n=150, seeds 0-149) | 145.0 ± 2.0 (n=150) | not run | "
         "133.0 ± 2.0 (n=30) | 154.1" in md
     )
     assert (
@@ -342,6 +342,27 @@ def test_a_retrained_students_headline_counts_its_siblings_distilled_longer_alon
         cell == "35.0 ± 2.0 (n=150, 2,000 student steps); 50.0 ± 2.0 (n=150, 3,000 student steps)"
     )
     assert bench._retrained(results, head, "student", "{:,} student steps") == "not run"
+
+
+def test_the_headline_counts_its_sets_with_a_longer_teacher_and_the_same_other_stages(bench):
+    tail = "-id20000-idnoise0.05-student1000-adaptivedsm-absorbing-critic50000"
+    name = f"maze2d-large-v1-goal_inpainting-teacher10000{tail}"
+
+    def ctp(score: float) -> list[dict]:
+        return [_evaluation("ctm", 1, score, 150, 900.0)]
+
+    results = {
+        name: ctp(138.0),
+        f"maze2d-large-v1-goal_inpainting-teacher30000{tail}": ctp(150.0),  # longer: counted
+        f"maze2d-large-v1-goal_inpainting-teacher5000{tail}": ctp(90.0),  # shorter
+        f"maze2d-large-v1-goal_inpainting-teacher30000{tail[:-15]}": ctp(99.0),  # other critic
+        f"maze2d-medium-v1-goal_inpainting-teacher30000{tail}": ctp(160.0),  # another maze
+    }
+    cell = bench._retrained(results, name, "teacher", "{:,} teacher steps")
+    assert cell == "150.0 ± 2.0 (n=150, 30,000 teacher steps)"
+    assert bench._retrained(results, "maze2d-large-v1-goal_inpainting", "teacher", "") == (
+        "not run"
+    )
 
 
 def test_the_script_evaluates_the_set_trained_as_it_trains_and_names_reseeded_runs(

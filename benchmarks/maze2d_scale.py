@@ -80,6 +80,11 @@ NAMED_CRITIC_STEPS = 5_000
 count from (now 50 000, docs/choices.md)."""
 
 
+NAMED_TEACHER_STEPS = 10_000
+"""The `cpu` preset's teacher steps when each maze's own set was trained (its folder has no
+`-teacher<N>`); Large's preset trains 30 000 since (the task's `cpu_teacher_steps`)."""
+
+
 def named_base(cfg):
     """The training a set's name counts from, unless it says otherwise (`-adaptivedsm`,
     `-dsm<lambda>`, `-absorbing`, `-critic<N>`): the student's DSM loss weighted by a fixed
@@ -190,8 +195,10 @@ def _critic_mismatch(critic_set: Path, source: Path, cfg, heads: tuple = ("criti
 
 
 def _teacher_set(preset: str, env_id: str, paths: str, teacher_steps: int) -> Path:
-    """The run with `--teacher-steps` alone: the preset's own set at the preset's steps."""
-    if teacher_steps == run_config(preset, env_id, paths).train.teacher.steps:
+    """The run with `--teacher-steps` alone: the maze's own set (`benchmarks/maze2d.py`'s
+    folder) at the steps it trained, NAMED_TEACHER_STEPS at the `cpu` preset."""
+    own = run_config(preset, env_id, paths).train.teacher.steps
+    if teacher_steps == (NAMED_TEACHER_STEPS if preset == "cpu" else own):
         return CHECKPOINTS / run_name(env_id, paths)
     return CHECKPOINTS / scaled_name(env_id, paths, teacher_steps)
 

@@ -218,7 +218,7 @@ def preset(name: str, env_id: str) -> RunConfig:
     if name == "paper":
         return base
     if name == "cpu":
-        return _cpu(base, task.cpu_lambda_dsm)
+        return _cpu(base, task.cpu_lambda_dsm, task.cpu_teacher_steps)
     if name == "demo":
         return _demo(base, maze2d=task.domain == "maze2d")
     if name == "tiny":
@@ -291,9 +291,10 @@ def check_maze2d_switches(cfg: RunConfig) -> None:
         raise CTPError(f"data.goal_inpainting is for Maze2D only, not {task.name}")
 
 
-def _cpu(base: RunConfig, lambda_dsm: float | None) -> RunConfig:
+def _cpu(base: RunConfig, lambda_dsm: float | None, teacher_steps: int | None) -> RunConfig:
     """About an hour per maze on 2 CPU cores (docs/presets.md); the student's DSM loss weighted
-    adaptively, or by the task's fixed `lambda_dsm` where one was measured to plan better."""
+    adaptively, or by the task's fixed `lambda_dsm`, and the teacher trained 10 000 steps, or
+    the task's `teacher_steps`, where that was measured to plan better."""
     adaptive = dict(adaptive_dsm=True) if lambda_dsm is None else dict(lambda_dsm=lambda_dsm)
     return replace(
         base,
@@ -302,7 +303,7 @@ def _cpu(base: RunConfig, lambda_dsm: float | None) -> RunConfig:
         ctm=replace(CTMConfig(), num_bins=12, max_heun_steps=11, gan_start_step=700, **adaptive),
         train=replace(
             base.train,
-            teacher=StageConfig(steps=10_000, lr=3e-4, batch_size=128),
+            teacher=StageConfig(steps=teacher_steps or 10_000, lr=3e-4, batch_size=128),
             student=StageConfig(steps=1_000, lr=1e-4, batch_size=64),
             inverse_dynamics=StageConfig(steps=20_000, lr=1e-3, batch_size=256),
             critic=StageConfig(steps=50_000, lr=1e-3, batch_size=256),

@@ -360,3 +360,16 @@ def test_heads_from_distils_a_student_from_the_teacher_run_beside_another_sets_h
         _main(scale, monkeypatch, *refit, "--heads-from", "headline")
     assert f"--heads-from: {teacher_set} has no trained teacher" in capsys.readouterr().err
     assert list(run_dir.iterdir()) == [] and len(scale.calls) == 2
+
+
+def test_the_mazes_own_sets_stay_the_10000_step_teachers_whatever_the_presets_steps(scale):
+    own = scale.CHECKPOINTS / "maze2d-large-v1-goal_inpainting"
+    assert scale.run_config("cpu", "maze2d-large-v1", "goal_inpainting").train.teacher.steps == (
+        30000
+    )
+    assert scale._teacher_set("cpu", "maze2d-large-v1", "goal_inpainting", 10000) == own
+    assert scale._teacher_set("cpu", "maze2d-large-v1", "goal_inpainting", 30000) == (
+        scale.CHECKPOINTS / "maze2d-large-v1-goal_inpainting-teacher30000"
+    )
+    tiny = scale.run_config("tiny", "maze2d-large-v1", "goal_inpainting").train.teacher.steps
+    assert scale._teacher_set("tiny", "maze2d-large-v1", "goal_inpainting", tiny) == own

@@ -74,3 +74,17 @@ def test_scaled_presets_keep_horizon_stride_and_steps(name: str) -> None:
 def test_the_students_dsm_weight_is_the_presets_or_the_tasks(name, env_id, weight) -> None:
     ctm = preset(name, env_id).ctm
     assert ("adaptive" if ctm.adaptive_dsm else ctm.lambda_dsm) == weight
+
+
+@pytest.mark.parametrize(
+    ("name", "env_id", "steps"),
+    [
+        ("cpu", "maze2d-umaze-v1", 10_000),
+        ("cpu", "maze2d-medium-v1", 10_000),
+        ("cpu", "maze2d-large-v1", 30_000),  # the task's own, measured at that budget
+        ("cpu", "hopper-medium-v2", 10_000),
+        ("paper", "maze2d-large-v1", 1_000_000),
+    ],
+)
+def test_the_teachers_steps_are_the_presets_or_the_tasks(name, env_id, steps) -> None:
+    assert preset(name, env_id).train.teacher.steps == steps

@@ -439,6 +439,8 @@ _SOURCES = {
     "(docs/choices.md, 'Maze2D inverse dynamics, measured')",
     "cpu_lambda_dsm": "not in the paper; measured here per maze at the cpu preset's budget "
     "(docs/choices.md, 'The student under the `cpu` preset's critic, measured')",
+    "cpu_teacher_steps": "not in the paper (1e6 teacher steps); measured here on Large "
+    "(docs/choices.md, 'The Large teacher's budget, measured')",
 }
 
 
@@ -450,6 +452,7 @@ def _task(
     alias: str,
     id_noise: float,
     cpu_lambda_dsm: float | None = None,
+    cpu_teacher_steps: int | None = None,
 ) -> TaskInfo:
     return TaskInfo(
         name=name,
@@ -467,6 +470,7 @@ def _task(
         gamma=0.99,
         inverse_dynamics_noise=id_noise,
         cpu_lambda_dsm=cpu_lambda_dsm,
+        cpu_teacher_steps=cpu_teacher_steps,
         score_mode="sum",
         aliases=(alias,),
         sources=dict(_SOURCES),
@@ -477,7 +481,15 @@ def _task(
 TASKS: tuple[TaskInfo, ...] = (
     _task("maze2d-umaze-v1", "umaze", 23.85, 161.86, "D4RL/pointmaze/umaze-v2", 0.02, 0.01),
     _task("maze2d-medium-v1", "medium", 13.13, 277.39, "D4RL/pointmaze/medium-v2", 0.02),
-    _task("maze2d-large-v1", "large", 6.7, 273.99, "D4RL/pointmaze/large-v2", 0.05),
+    _task(
+        "maze2d-large-v1",
+        "large",
+        6.7,
+        273.99,
+        "D4RL/pointmaze/large-v2",
+        0.05,
+        cpu_teacher_steps=30_000,
+    ),
 )
 MAZE_OF_TASK = {
     "maze2d-umaze-v1": "umaze",

@@ -49,6 +49,9 @@ class TaskInfo:
     # A fixed lambda_DSM for the `cpu` preset's student on this task instead of its adaptive
     # weight (None: adaptive), where one was measured to plan better at that budget.
     cpu_lambda_dsm: float | None = None
+    # The `cpu` preset's teacher steps on this task instead of its 10 000 (None: 10 000), where
+    # a longer teacher was measured to plan better.
+    cpu_teacher_steps: int | None = None
     score_mode: ScoreMode = "sum"  # sum of rewards | kitchen subtasks clipped to 4 | success 0/1
     aliases: tuple[str, ...] = ()  # Minari ids and other names for the same task
     sources: dict[str, str] = field(default_factory=dict)  # field -> where its value comes from

@@ -322,20 +322,22 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     assert [r["steps"] for r in report["evaluations"][chosen]] == [1, 2]  # re-runs kept apart
 
 
+def _ctp_1(score: float) -> list[dict]:
+    """One set's results: CTP 1 step alone, 150 episodes."""
+    return [_evaluation("ctm", 1, score, 150, 900.0)]
+
+
 def test_a_retrained_students_headline_counts_its_siblings_distilled_longer_alone(bench):
     head = "maze2d-large-v1-goal_inpainting-teacher10000-id20000-idnoise0.05"
     name = f"{head}-student1000-adaptivedsm-absorbing-critic50000"
 
-    def ctp(score: float) -> list[dict]:
-        return [_evaluation("ctm", 1, score, 150, 900.0)]
-
     results = {
-        name: ctp(138.0),
-        f"{head}-student2000-adaptivedsm-absorbing-critic50000": ctp(35.0),  # longer: counted
-        f"{head}-student500-adaptivedsm-absorbing-critic50000": ctp(120.0),  # shorter
-        f"{head}-student5000-dsm0.01-absorbing-critic50000": ctp(10.0),  # another DSM weight
-        f"{head}-student2000-adaptivedsm": ctp(99.0),  # another critic
-        f"{name}-student3000": ctp(50.0),  # retrained on top of the headline set itself
+        name: _ctp_1(138.0),
+        f"{head}-student2000-adaptivedsm-absorbing-critic50000": _ctp_1(35.0),  # longer: counted
+        f"{head}-student500-adaptivedsm-absorbing-critic50000": _ctp_1(120.0),  # shorter
+        f"{head}-student5000-dsm0.01-absorbing-critic50000": _ctp_1(10.0),  # another DSM weight
+        f"{head}-student2000-adaptivedsm": _ctp_1(99.0),  # another critic
+        f"{name}-student3000": _ctp_1(50.0),  # retrained on top of the headline set itself
     }
     cell = bench._retrained(results, name, "student", "{:,} student steps")
     assert (
@@ -348,16 +350,11 @@ def test_the_headline_counts_its_sets_with_a_longer_teacher_and_the_same_other_s
     tail = "-id20000-idnoise0.05-student1000-adaptivedsm-absorbing-critic50000"
     name = f"maze2d-large-v1-goal_inpainting-teacher10000{tail}"
 
-    def ctp(score: float) -> list[dict]:
-        return [_evaluation("ctm", 1, score, 150, 900.0)]
-
-    results = {
-        name: ctp(138.0),
-        f"maze2d-large-v1-goal_inpainting-teacher30000{tail}": ctp(150.0),  # longer: counted
-        f"maze2d-large-v1-goal_inpainting-teacher5000{tail}": ctp(90.0),  # shorter
-        f"maze2d-large-v1-goal_inpainting-teacher30000{tail[:-15]}": ctp(99.0),  # other critic
-        f"maze2d-medium-v1-goal_inpainting-teacher30000{tail}": ctp(160.0),  # another maze
-    }
+    large, medium = "maze2d-large-v1-goal_inpainting", "maze2d-medium-v1-goal_inpainting"
+    scores = [(name, 138.0), (f"{large}-teacher30000{tail}", 150.0)]  # longer: counted
+    scores += [(f"{large}-teacher5000{tail}", 90.0)]  # shorter
+    scores += [(f"{large}-teacher30000{tail[:-15]}", 99.0), (f"{medium}-teacher30000{tail}", 160.0)]
+    results = {n: _ctp_1(score) for n, score in scores}  # the last two: another critic, maze
     cell = bench._retrained(results, name, "teacher", "{:,} teacher steps")
     assert cell == "150.0 ± 2.0 (n=150, 30,000 teacher steps)"
     assert bench._retrained(results, "maze2d-large-v1-goal_inpainting", "teacher", "") == (

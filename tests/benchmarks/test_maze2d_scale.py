@@ -218,21 +218,31 @@ def _normalizers(return_max: float, state_max: float = 3.0) -> str:
     return json.dumps(body)
 
 
-def test_critic_from_copies_a_critic_trained_the_same_way_but_for_the_student(
-    scale, monkeypatch, capsys
-):
+REFIT = ["--student-steps", "5000", "--student-dsm-weight", "adaptive", "--absorbing-end"]
+REFIT += ["--critic-steps", "50000"]
+
+
+def _refit_config(scale, monkeypatch):
+    """The config and folder of a critic fitted on a finished 5 000-step student's set (the
+    chain's last link), the folder left empty: the config a borrowed critic must match."""
     student_set = scale.CHECKPOINTS / f"{SOURCE}-student5000-adaptivedsm"
     student_set.mkdir(parents=True)
     for name in STAGE_FILES:
         (student_set / name).write_text(f"{name} of the student set")
     (student_set / "normalizers.json").write_text(_normalizers(return_max=30.0))
-    refit = ["--student-steps", "5000", "--student-dsm-weight", "adaptive", "--absorbing-end"]
-    refit += ["--critic-steps", "50000"]
-    _main(scale, monkeypatch, *refit)  # fits the critic: its config is the one to match
+    _main(scale, monkeypatch, *REFIT)
     ((cfg, (_, run_dir)),) = scale.calls
     for path in run_dir.iterdir():
         path.unlink()
     run_dir.rmdir()
+    return cfg, run_dir
+
+
+def test_critic_from_copies_a_critic_trained_the_same_way_but_for_the_student(
+    scale, monkeypatch, capsys
+):
+    refit = REFIT
+    cfg, run_dir = _refit_config(scale, monkeypatch)
     student = replace(cfg.train.student, steps=1000)
     headline = scale.CHECKPOINTS / "headline"
     headline.mkdir()
@@ -297,18 +307,8 @@ def test_critic_from_copies_a_critic_trained_the_same_way_but_for_the_student(
 def test_heads_from_distils_a_student_from_the_teacher_run_beside_another_sets_heads(
     scale, monkeypatch, capsys
 ):
-    student_set = scale.CHECKPOINTS / f"{SOURCE}-student5000-adaptivedsm"
-    student_set.mkdir(parents=True)
-    for name in STAGE_FILES:
-        (student_set / name).write_text(f"{name} of the student set")
-    (student_set / "normalizers.json").write_text(_normalizers(return_max=30.0))
-    refit = ["--student-steps", "5000", "--student-dsm-weight", "adaptive", "--absorbing-end"]
-    refit += ["--critic-steps", "50000"]
-    _main(scale, monkeypatch, *refit)  # the chain's last link: its config is the one to match
-    ((cfg, (_, run_dir)),) = scale.calls
-    for path in run_dir.iterdir():
-        path.unlink()
-    run_dir.rmdir()
+    refit = REFIT
+    cfg, run_dir = _refit_config(scale, monkeypatch)
     teacher_set = scale.CHECKPOINTS / "maze2d-umaze-v1-goal_inpainting"  # the preset's steps
     teacher_set.mkdir()
     (teacher_set / "teacher.safetensors").write_text("the teacher run's teacher")

@@ -26,7 +26,7 @@ quality grows with the teacher's budget. Resumable like `ctp train`: re-run the 
     python benchmarks/maze2d_scale.py --maze large --teacher-steps 30000 \
         --inverse-dynamics-steps 20000 --inverse-dynamics-noise 0.05 --student-steps 1000 \
         --student-dsm-weight adaptive --absorbing-end --critic-steps 50000 \
-        --heads-from <the Large headline set, whose teacher has 10000 steps>
+        --heads-from <the Large set whose teacher has 10000 steps>
 """
 
 from __future__ import annotations

@@ -292,9 +292,9 @@ def check_maze2d_switches(cfg: RunConfig) -> None:
 
 
 def _cpu(base: RunConfig, lambda_dsm: float | None, teacher_steps: int | None) -> RunConfig:
-    """About an hour per maze on 2 CPU cores (docs/presets.md); the student's DSM loss weighted
-    adaptively, or by the task's fixed `lambda_dsm`, and the teacher trained 10 000 steps, or
-    the task's `teacher_steps`, where that was measured to plan better."""
+    """About an hour per maze on 2 CPU cores, Large longer (docs/presets.md); the student's DSM
+    loss weighted adaptively, or by the task's fixed `lambda_dsm`, and the teacher trained
+    10 000 steps, or the task's `teacher_steps`, where that was measured to plan better."""
     adaptive = dict(adaptive_dsm=True) if lambda_dsm is None else dict(lambda_dsm=lambda_dsm)
     return replace(
         base,

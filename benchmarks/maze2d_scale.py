@@ -141,13 +141,18 @@ def _reuse(source: Path, run_dir: Path, retrained: str) -> None:
     and normalisers; no stage reads the inverse dynamics' or the student's weights). A
     retrained critic gets its normalisers fitted again: its returns' range may differ (the
     state and action statistics, fitted on the same data, come out the same)."""
-    import shutil
-
     from ctp.models import STAGES
 
     run_dir.mkdir(parents=True, exist_ok=True)
     kept = [] if retrained == "critic" else ["normalizers.json"]
-    for name in kept + [f"{k}.safetensors" for k in STAGES if k != retrained]:
+    _copy_missing(source, run_dir, kept + [f"{k}.safetensors" for k in STAGES if k != retrained])
+
+
+def _copy_missing(source: Path, run_dir: Path, names: list[str]) -> None:
+    """Copy each file `names` of `source` that `run_dir` does not hold yet."""
+    import shutil
+
+    for name in names:
         if not (run_dir / name).is_file():
             shutil.copy(source / name, run_dir / name)
 
@@ -166,12 +171,15 @@ def _differing(a, b, prefix: str = "") -> list[str]:
     return names
 
 
-def _critic_mismatch(critic_set: Path, source: Path, cfg, heads: tuple = ("critic",)) -> str | None:
+def _borrow_mismatch(
+    critic_set: Path, source: Path, run_dir: Path, cfg, heads: tuple = ("critic",)
+) -> str | None:
     """Why the `heads` (the critic, or also the inverse dynamics) of the set `critic_set`
-    cannot stand in for the ones `cfg` would fit beside the stages copied from `source`, in one
-    line, or None when they can: trained as `cfg` trains apart from the student and the
-    teacher's schedule (neither head reads either network, only the data's windows), on data
-    with `source`'s state and action statistics."""
+    cannot stand in, in `run_dir`, for the ones `cfg` would fit beside the stages copied from
+    `source`, in one line, or None when they can: trained as `cfg` trains apart from the
+    student and the teacher's schedule (neither head reads either network, only the data's
+    windows), on data with `source`'s state and action statistics, and `run_dir` holds no
+    normalisers but `critic_set`'s."""
     import json
 
     from ctp.models import read_run_config
@@ -191,6 +199,10 @@ def _critic_mismatch(critic_set: Path, source: Path, cfg, heads: tuple = ("criti
     theirs, ours = (json.loads((d / "normalizers.json").read_text()) for d in (critic_set, source))
     if any(theirs[k] != ours[k] for k in ("states", "actions")):
         return f"{critic_set} was trained on data with other state or action statistics"
+    own, lent = run_dir / "normalizers.json", critic_set / "normalizers.json"
+    if own.is_file() and own.read_bytes() != lent.read_bytes():
+        mine = "critic" if heads == ("critic",) else "heads"
+        return f"{run_dir} already holds normalisers fitted for its own {mine}"
     return None
 
 
@@ -444,21 +456,15 @@ def main() -> None:
         ):
             parser.error(f"--heads-from: {teacher_set} has no trained teacher: run it first")
         heads_set = CHECKPOINTS / args.heads_from
-        why_not = _critic_mismatch(heads_set, teacher_set, cfg, ("inverse_dynamics", "critic"))
-        own, theirs = run_dir / "normalizers.json", heads_set / "normalizers.json"
-        if why_not is None and own.is_file() and own.read_bytes() != theirs.read_bytes():
-            why_not = f"{run_dir} already holds normalisers fitted for its own heads"
+        heads = ("inverse_dynamics", "critic")
+        why_not = _borrow_mismatch(heads_set, teacher_set, run_dir, cfg, heads)
         if why_not is not None:
             parser.error(f"--heads-from: {why_not}")
-        import shutil
-
         run_dir.mkdir(parents=True, exist_ok=True)
-        copies = [(teacher_set, "teacher.safetensors")]
-        copies += [(heads_set, f) for f in ("normalizers.json", "inverse_dynamics.safetensors")]
-        copies += [(heads_set, "critic.safetensors")]
-        for folder, file in copies:
-            if not (run_dir / file).is_file():
-                shutil.copy(folder / file, run_dir / file)
+        _copy_missing(teacher_set, run_dir, ["teacher.safetensors"])
+        _copy_missing(
+            heads_set, run_dir, ["normalizers.json", *(f"{k}.safetensors" for k in heads)]
+        )
     elif alone is not None:
         # A refitted critic sits on the set the other options name, a retrained student's too.
         student_set = (student_steps, False, variant) if alone == "critic" else ()
@@ -472,19 +478,12 @@ def main() -> None:
             parser.error(f"{source} is not trained: run without {flag} first")
         critic_set = None if args.critic_from is None else CHECKPOINTS / args.critic_from
         if critic_set is not None:
-            why_not = _critic_mismatch(critic_set, source, cfg)
-            own, theirs = run_dir / "normalizers.json", critic_set / "normalizers.json"
-            if why_not is None and own.is_file() and own.read_bytes() != theirs.read_bytes():
-                why_not = f"{run_dir} already holds normalisers fitted for its own critic"
+            why_not = _borrow_mismatch(critic_set, source, run_dir, cfg)
             if why_not is not None:
                 parser.error(f"--critic-from: {why_not}")
         _reuse(source, run_dir, retrained=alone)
         if critic_set is not None:
-            import shutil
-
-            for name in ("normalizers.json", "critic.safetensors"):
-                if not (run_dir / name).is_file():
-                    shutil.copy(critic_set / name, run_dir / name)
+            _copy_missing(critic_set, run_dir, ["normalizers.json", "critic.safetensors"])
     elif id_steps is not None:
         source = _teacher_set(args.preset, env_id, args.paths, args.teacher_steps)
         if not (source / "critic.safetensors").is_file():

@@ -84,6 +84,8 @@ class Train:
     """Std of noise on the normalised s_{k+M} when training the inverse dynamics (default: preset's)."""
     critic_expectile: float | None = None
     """tau of the critic's expectile loss in (0, 1); 0.5, the default, is the paper's MSE."""
+    critic_ensemble: int | None = None
+    """Critics fitted side by side from their own initialisations (default: the preset's, 1)."""
     device: str = "auto"
     """auto, cpu or cuda[:i]."""
     seed: int = 0
@@ -110,6 +112,8 @@ class Evaluate:
     """Candidate plans per decision (default: the run's planner config, 50)."""
     schedule: Literal["karras", "uniform"] | None = None
     """CTM jump times (default: the run's planner config)."""
+    critic_pessimism: float | None = None
+    """beta in a critic ensemble's plan score mean - beta * std (default: the run's planner config)."""
     envs: int = 10
     """Environments run in lock-step; their plans share one batched forward pass."""
     seed: int = 0
@@ -236,6 +240,11 @@ def _train(cmd: Train) -> None:
         if not 0.0 < cmd.critic_expectile < 1.0:
             raise CTPError(f"--critic-expectile {cmd.critic_expectile:g} must be in (0, 1)")
         train_cfg = dataclasses.replace(train_cfg, critic_expectile=cmd.critic_expectile)
+    if cmd.critic_ensemble is not None:
+        if cmd.critic_ensemble < 1:
+            raise CTPError(f"--critic-ensemble {cmd.critic_ensemble} must be at least 1")
+        heads = dataclasses.replace(cfg.heads, critic_ensemble=cmd.critic_ensemble)
+        cfg = dataclasses.replace(cfg, heads=heads)
     cfg = dataclasses.replace(cfg, train=train_cfg)
     if cmd.dry_run:
         print(cfg.to_json())
@@ -259,6 +268,7 @@ def _evaluate(cmd: Evaluate) -> None:
         steps=cmd.steps,
         candidates=cmd.candidates,
         schedule=cmd.schedule,
+        pessimism=cmd.critic_pessimism,
         num_envs=cmd.envs,
         seed=cmd.seed,
         goal_inpainting=cmd.goal_inpainting,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import types
 import typing
 from dataclasses import dataclass, field, replace
@@ -78,8 +79,14 @@ class HeadsConfig:
     """Hidden width of the critic MLP."""
     critic_layers: int = 2
     """Hidden layers of the critic MLP."""
+    critic_ensemble: int = 1
+    """Critics fitted side by side from their own initialisations (1: the paper's one critic)."""
     discriminator_hidden: int = 256
     """Hidden width of the GAN discriminator."""
+
+    def __post_init__(self) -> None:
+        if self.critic_ensemble < 1:
+            raise ValueError(f"critic_ensemble={self.critic_ensemble} must be at least 1")
 
 
 @dataclass(frozen=True)
@@ -144,6 +151,12 @@ class PlannerConfig:
     """CTM jump times: Karras grid or the paper's t_n = n/N t_N."""
     diffusion_steps: int = 20
     """Heun steps K of the diffusion baseline (2K - 1 evaluations)."""
+    critic_pessimism: float = 0.0
+    """beta in the plans' score mean - beta * std over a critic ensemble (0: the members' mean)."""
+
+    def __post_init__(self) -> None:
+        if not self.critic_pessimism >= 0.0 or math.isinf(self.critic_pessimism):
+            raise ValueError(f"critic_pessimism={self.critic_pessimism} must be finite and >= 0")
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from ctp.data.normalize import normalizer_from_state_dict
 from ctp.diffusion.precond import EDMPrecond
 from ctp.errors import CTPError
 from ctp.nets.transformer import PlanTransformer
-from ctp.planning.critic import Critic
+from ctp.planning.critic import Critic, CriticEnsemble
 from ctp.planning.inverse_dynamics import InverseDynamics
 
 STAGES = ("teacher", "student", "inverse_dynamics", "critic")
@@ -45,8 +45,13 @@ def build_inverse_dynamics(cfg: RunConfig, obs_dim: int, act_dim: int) -> Invers
     )
 
 
-def build_critic(cfg: RunConfig, obs_dim: int) -> Critic:
-    return Critic(obs_dim, cfg.data.horizon, cfg.heads.critic_hidden, cfg.heads.critic_layers)
+def build_critic(cfg: RunConfig, obs_dim: int) -> Critic | CriticEnsemble:
+    h = cfg.heads
+    if h.critic_ensemble > 1:
+        return CriticEnsemble(
+            obs_dim, cfg.data.horizon, h.critic_hidden, h.critic_layers, h.critic_ensemble
+        )
+    return Critic(obs_dim, cfg.data.horizon, h.critic_hidden, h.critic_layers)
 
 
 def build_discriminator(cfg: RunConfig, obs_dim: int) -> PlanDiscriminator:
@@ -104,7 +109,7 @@ class RunModels:
     teacher: EDMPrecond | None
     student: CTMPrecond | None
     inverse_dynamics: InverseDynamics | None
-    critic: Critic | None
+    critic: Critic | CriticEnsemble | None
 
 
 def read_run_config(run_dir: Path) -> tuple[RunConfig, dict]:

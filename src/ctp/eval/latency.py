@@ -19,6 +19,7 @@ import torch
 from ctp.conditioning import Condition
 from ctp.errors import CTPError
 from ctp.eval.metrics import latency_summary_ms, median
+from ctp.planning.critic import selection_values
 
 
 def _sync(device: torch.device) -> None:
@@ -158,7 +159,7 @@ def component_costs(
         return planner.in_chunks(one, x, cond)
 
     def select() -> object:
-        values = m.critic(x).view(E, N)  # (E, N)
+        values = selection_values(m.critic, x, planner.pessimism).view(E, N)  # (E, N)
         best = values.argmax(dim=1)  # (E,)
         chosen = x.view(E, N, H, D)[torch.arange(E, device=device), best]  # (E, H, D)
         return m.inverse_dynamics(chosen[:, 0], chosen[:, 1])

@@ -105,6 +105,7 @@ def results_dict(
         "sampler": planner.sampler,
         "steps": int(planner.steps),
         "candidates": int(planner.candidates),
+        "critic_pessimism": float(getattr(planner, "pessimism", 0.0)),
         "nfe_per_decision": int(planner.nfe_per_decision),
         "precision": "bf16" if getattr(planner, "amp", False) else "fp32",
         "compiled": bool(getattr(planner, "compiled", False)),

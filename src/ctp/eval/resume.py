@@ -61,6 +61,7 @@ def evaluation_key(run_dir: Path, planner: Any, env_id: str, **settings: Any) ->
         "steps": int(planner.steps),
         "candidates": int(planner.candidates),
         "schedule": planner.schedule,
+        "critic_pessimism": float(getattr(planner, "pessimism", 0.0)),
         "precision": "bf16" if getattr(planner, "amp", False) else "fp32",
         "compiled": bool(getattr(planner, "compiled", False)),
         "workers": int(getattr(planner, "workers", 1)),

@@ -36,6 +36,7 @@ def evaluate_run(
     steps: int | None = None,
     candidates: int | None = None,
     schedule: str | None = None,
+    pessimism: float | None = None,
     num_envs: int = 10,
     seed: int = 0,
     goal_inpainting: bool = False,
@@ -57,6 +58,7 @@ def evaluate_run(
     `amp`: the planner's bf16 autocast (None: on CUDA only; ctp.planning.planner). `compile`:
     torch.compile the planner's denoiser (the first decisions wait for the compiler).
     `workers`: the planner's parallel candidate chunks on the CPU (ctp.planning.planner).
+    `pessimism`: beta of a critic ensemble's score (None: the run's planner config).
     `resume`: go on from the parts in `<out>.partial/` (module docstring).
     """
     run_dir = Path(run_dir)
@@ -75,6 +77,7 @@ def evaluate_run(
             steps=steps,
             candidates=candidates,
             schedule=schedule,
+            pessimism=pessimism,
             seed=seed,
             amp=amp,
             compile=compile,

@@ -3,8 +3,8 @@
 Per decision, for E observations at once: draw N candidate plans each (E * N in one batch) from
 sigma_max noise with the first state fixed to the observation, denoise them with the CTM student
 (`steps` jumps) or with the teacher's Heun solver (the diffusion baseline), score every candidate
-with the critic, keep the best per environment, and act with the inverse dynamics on
-(s, plan[1]).
+with the critic (a critic ensemble's mean, less `pessimism` times its spread), keep the best
+per environment, and act with the inverse dynamics on (s, plan[1]).
 
 Switches beside the plain (reference) path: `amp` (bf16 autocast; on by default on CUDA, off by
 default on the CPU, where it pays only with bf16 matrix units such as AMX; docs/choices.md),
@@ -45,6 +45,7 @@ from ctp.consistency.sampler import Schedule, ctm_sample, ctm_times
 from ctp.diffusion.sampler import heun_sample
 from ctp.errors import CTPError
 from ctp.models import RunModels, load_run, resolve_device
+from ctp.planning.critic import selection_values
 
 Sampler = Literal["ctm", "diffusion"]
 
@@ -129,6 +130,7 @@ class Planner:
         steps: int | None = None,
         candidates: int | None = None,
         schedule: Schedule | None = None,
+        pessimism: float | None = None,
         device: str | torch.device = "cpu",
         seed: int = 0,
         action_low: np.ndarray | None = None,
@@ -145,7 +147,8 @@ class Planner:
         is timed on the plain path). workers: on the CPU, sample the E * N candidates in this
         many row chunks on parallel threads, for one torch thread per worker (eager only;
         measured faster than two intra-op threads for the baseline's 39 evaluations, not for
-        one CTP evaluation: docs/choices.md)."""
+        one CTP evaluation: docs/choices.md). pessimism: beta of the critic ensemble's
+        score mean - beta * std (None: the run's planner config)."""
         cfg = models.config
         self.models, self.cfg = models, cfg
         self.sampler = sampler
@@ -168,6 +171,9 @@ class Planner:
         if self.candidates < 1:
             raise CTPError(f"candidates must be at least 1, got {self.candidates}")
         self.schedule = schedule or cfg.planner.schedule
+        self.pessimism = cfg.planner.critic_pessimism if pessimism is None else float(pessimism)
+        if not 0.0 <= self.pessimism < float("inf"):
+            raise CTPError(f"pessimism must be finite and at least 0, got {self.pessimism}")
         if workers < 1:
             raise CTPError(f"workers must be at least 1, got {workers}")
         if workers > 1 and (compile or torch.device(device).type != "cpu"):
@@ -258,7 +264,7 @@ class Planner:
                     )
 
             x = self.in_chunks(sample, x_T, cond)  # (E * N, H, D)
-            values = m.critic(x).float().view(E, N)  # (E, N)
+            values = selection_values(m.critic, x, self.pessimism).float().view(E, N)  # (E, N)
             best = values.argmax(dim=1)  # (E,)
             candidates = x.float().view(E, N, H, D)
             chosen = candidates[torch.arange(E, device=x.device), best]  # (E, H, D)

@@ -61,8 +61,10 @@ PLAN = ["ctm-1", "ctm-2"] + [f"diffusion-{k}" for k in (1, 2, 5, 10, 20, 40)]
 OUT = RESULTS / "maze2d"  # one JSON per evaluation and per latency race; the report reads them
 # A run with a longer teacher, and maybe another inverse dynamics (maze2d_scale.py):
 # -teacher<T>[-id<I>][-rel<R>][-tgt<P>][-idnoise<S>][-idseed<Z>][-student<N>[variant]][-absorbing]
-# [-critic<C>][-expectile<tau>], where a student's variant is maze2d_scale.student_suffix's: other
-# CTM settings; the last two are maze2d_scale.critic_suffix's (a critic refitted on that set).
+# [-critic<C>][-expectile<tau>][-critics<K>-pessimism<beta>], where a student's variant is
+# maze2d_scale.student_suffix's: other CTM settings; -critic and -expectile are
+# maze2d_scale.critic_suffix's (a critic refitted on that set), the last maze2d_critics.py's (K
+# critics in place of the one, plans scored by mean - beta * std).
 STUDENT_VARIANT = (
     r"((?:-nogan|-gan\d+)?(?:-lr[\d.e+-]+?)?(?:-inner(?:online|ema))?(?:-dsm[\d.e+-]+?)?"
     r"(?:-mu[\d.e+-]+?)?(?:-adaptivedsm)?)"
@@ -71,6 +73,7 @@ ID_SUFFIX = (
     r"(?:-id(\d+))?(?:-rel(\d+))?(?:-tgt(\d+))?(?:-idnoise(\d+(?:\.\d+)?))?(?:-idseed(\d+))?"
     r"(?:-student(\d+)" + STUDENT_VARIANT + r")?(?:-(absorbing))?"
     r"(?:-critic(\d+))?(?:-expectile(\d+(?:\.\d+)?))?"
+    r"(?:-critics(\d+)-pessimism(\d+(?:\.\d+)?))?"
 )
 # The words of a student variant's tokens in a row label.
 VARIANT_WORDS = {
@@ -164,6 +167,8 @@ def _label(name: str) -> str:
         label += f", critic {int(longer[10]):,} steps"
     if longer[11]:
         label += f", critic expectile {longer[11]}"
+    if longer[12]:
+        label += f", {longer[12]} critics, plans scored by mean - {longer[13]} x std"
     return label
 
 
@@ -416,10 +421,11 @@ def _cell(by: dict, key, score: str = "normalized_score") -> str:
     return _fmt(by[key][score]) + f" (n={by[key]['episodes']})"
 
 
-def _budgets(name: str) -> tuple[int, int, int, int, float, int, int, str, int, int, float]:
+def _budgets(name: str) -> tuple:
     """(teacher steps, inverse-dynamics steps, relative dims, target dims, noise, inverse-dynamics
-    seed, student steps, student variant, absorbing end 0/1, critic steps, critic expectile; 0 or
-    "" where not given) of a run with a longer teacher: a total order of such runs."""
+    seed, student steps, student variant, absorbing end 0/1, critic steps, critic expectile,
+    critics, pessimism; 0 or "" where not given) of a run with a longer teacher: a total order
+    of such runs."""
     m = TEACHER_SUFFIX.search(name)
     return (
         int(m[1]),
@@ -433,6 +439,8 @@ def _budgets(name: str) -> tuple[int, int, int, int, float, int, int, str, int, 
         int(bool(m[9])),
         int(m[10] or 0),
         float(m[11] or 0),
+        int(m[12] or 0),
+        float(m[13] or 0),
     )
 
 
@@ -1148,13 +1156,21 @@ def _candidates_table(all_results: dict) -> list[str]:
     ]
 
 
-CRITIC_VARIANT = re.compile(r"(?:-absorbing)?(?:-critic\d+)?(?:-expectile\d+(?:\.\d+)?)?$")
+CRITIC_VARIANT = re.compile(
+    r"(?:-absorbing)?(?:-critic\d+)?(?:-expectile\d+(?:\.\d+)?)?"
+    r"(?:-critics\d+-pessimism\d+(?:\.\d+)?)?$"
+)
+ENSEMBLE = re.compile(r"-critics\d+-pessimism\d+(?:\.\d+)?$")
 
 
 def critic_source(name: str) -> str | None:
     """The set a refitted critic's set (`<source>[-absorbing][-critic<C>][-expectile<tau>]`,
-    maze2d_scale.py) copied every other stage from; None for a set with the preset's critic."""
-    source = CRITIC_VARIANT.sub("", name)
+    maze2d_scale.py) copied every other stage from, or a critic ensemble's set
+    (`<source>-critics<K>-pessimism<beta>`, maze2d_critics.py) its one-critic source; None for
+    a set with the preset's critic."""
+    source = ENSEMBLE.sub("", name)
+    if source == name:
+        source = CRITIC_VARIANT.sub("", name)
     return None if source == name else source
 
 
@@ -1204,9 +1220,10 @@ def _critic_table(all_results: dict) -> list[str]:
         "## Refitted critics",
         "",
         "Sets whose critic alone was fitted again (`benchmarks/maze2d_scale.py --absorbing-end`,",
-        "`--critic-steps`, `--critic-expectile`) on top of a source set, every other stage",
-        "copied. Paired: the score minus the source set's with the same sampler, steps,",
-        "candidates and seeds, episode by episode. With one candidate the critic has no say.",
+        "`--critic-steps`, `--critic-expectile`; or K critics, `benchmarks/maze2d_critics.py`) on",
+        "top of a source set, every other stage copied. Paired: the score minus the source",
+        "set's with the same sampler, steps, candidates and seeds, episode by episode. With one",
+        "candidate the critic has no say.",
         "",
         "| set | sampler | candidates | seeds | normalized score | source set's | paired | success | first arrival | stays |",
         "|---|---|---|---|---|---|---|---|---|---|",

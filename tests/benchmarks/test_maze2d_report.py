@@ -283,8 +283,14 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     assert bench._label(refit).endswith(
         "student 1,000 steps (adaptive lambda_DSM), critic 20,000 steps, critic expectile 0.9"
     )
-    assert bench._budgets(refit)[-4:] == (1000, "-adaptivedsm", 0, 20000, 0.9)[-4:]
-    assert bench._budgets(f"{chosen}-expectile0.7")[-2:] == (0, 0.7)
+    assert bench._budgets(refit)[6:] == (1000, "-adaptivedsm", 0, 20000, 0.9, 0, 0.0)
+    ensemble = f"{refit}-critics5-pessimism0.5"
+    assert bench._label(ensemble).endswith(
+        "critic expectile 0.9, 5 critics, plans scored by mean - 0.5 x std"
+    )
+    assert bench._budgets(ensemble)[-2:] == (5, 0.5)
+    assert bench.critic_source(ensemble) == refit
+    assert bench._budgets(f"{chosen}-expectile0.7")[9:11] == (0, 0.7)
     report = json.loads((bench.RESULTS / "maze2d.json").read_text())
     student_sets = [n for n in report["evaluations"] if "-student" in n]
     assert student_sets == [f"{chosen}-student5000", f"{chosen}-student20000"]

@@ -169,6 +169,7 @@ def test_a_reader_that_closes_the_pipe_early_gets_no_error():
         ("--inverse-dynamics-relative", "5", "need 0 <= relative <= target dims <= 4"),
         ("--inverse-dynamics-noise", "-0.1", "inverse_dynamics_noise must be 0 or more"),
         ("--critic-expectile", "1.5", "--critic-expectile 1.5 must be in (0, 1)"),
+        ("--critic-ensemble", "0", "--critic-ensemble 0 must be at least 1"),
     ],
 )
 def test_training_switches_are_checked_before_the_teacher_trains(
@@ -190,6 +191,9 @@ def test_training_switches_reach_the_resolved_config(capsys, tmp_path):
     argv += ["--inverse-dynamics-relative", "2", "--inverse-dynamics-target-dims", "2"]
     main([*argv, "--inverse-dynamics-noise", "0.05", "--critic-expectile", "0.9"])
     cfg = json.loads(capsys.readouterr().out)
+    assert cfg["heads"]["critic_ensemble"] == 1  # the presets' one critic
+    main([*argv, "--critic-expectile", "0.9", "--critic-ensemble", "5"])
+    assert json.loads(capsys.readouterr().out)["heads"]["critic_ensemble"] == 5
     assert cfg["train"]["critic_expectile"] == 0.9
     assert cfg["heads"]["inverse_dynamics_relative"] == 2
     assert cfg["heads"]["inverse_dynamics_target_dims"] == 2
@@ -214,9 +218,10 @@ def test_compile_without_a_cpp_compiler(capsys, tmp_path, umaze_dataset, monkeyp
     [
         (["--workers", "0"], "workers must be at least 1"),
         (["--workers", "2", "--compile"], "eager"),
+        (["--critic-pessimism", "-1"], "pessimism must be finite and at least 0, got -1.0"),
     ],
 )
-def test_bad_workers_are_one_line_errors(capsys, tmp_path, umaze_dataset, extra, message):
+def test_bad_planner_options_are_one_line_errors(capsys, tmp_path, umaze_dataset, extra, message):
     from ctp.training.train import train
     from helpers import tiny_config
 

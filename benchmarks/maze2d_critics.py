@@ -9,6 +9,15 @@ the same batches. The set's planner scores plans by mean_k V_k - beta * std_k V_
 (`planner.critic_pessimism`, ctp.planning.critic). Another --pessimism over the same members
 copies the critics of a set that already trained them instead of fitting them again, so the
 sets differ in beta alone. Resumable: re-run the same command.
+
+beta is chosen on validation episodes apart from the report's seeds: evaluations written with
+`ctp evaluate <set> --seed 2000 --critic-pessimism <beta> --out
+benchmarks/results/maze2d-pessimism/<source>-critics<K>-<evaluation>-seed<S>-beta<beta>.json`,
+beside the one-critic source's `<source>-<evaluation>-seed<S>.json` on the same seeds.
+`--report-only` tables them in benchmarks/results/maze2d-pessimism.md, each paired with the
+one critic episode by episode, with where the episodes outside the goal ended.
+
+    python benchmarks/maze2d_critics.py --report-only
 """
 
 from __future__ import annotations
@@ -18,9 +27,15 @@ import re
 from dataclasses import replace
 from pathlib import Path
 
-from maze2d import CHECKPOINTS
+from maze2d import CHECKPOINTS, RESULTS, _fmt, _paired, _seeds, _write
 
 COPIED = ["teacher.safetensors", "student.safetensors", "inverse_dynamics.safetensors"]
+VALIDATION = RESULTS / "maze2d-pessimism"
+REPORT = RESULTS / "maze2d-pessimism.md"
+VALIDATION_NAME = re.compile(
+    r"(?P<source>.+?)(?:-critics(?P<members>\d+))?-(?P<evaluation>(?:ctm|diffusion)-\d+)"
+    r"(?:-seed(?P<seed>\d+))?(?:-beta(?P<beta>\d+(?:\.\d+)?))?"
+)
 
 
 def ensemble_name(source: str, members: int, pessimism: float) -> str:
@@ -37,15 +52,81 @@ def trained_members(source: str, members: int) -> Path | None:
     return None
 
 
+def _outside(r: dict) -> str:
+    """The episodes that ended outside the goal disc: how many, and the cell most ended in."""
+    from maze2d_endings import endings
+
+    e = endings(r)
+    out = e["outside_by_cell"]
+    if not out:
+        return "0"
+    top = out[0]
+    count = e["left_the_goal"]["episodes"] + e["never_arrived"]["episodes"]
+    return f"{count} ({top['episodes']} in cell ({top['cell'][0]}, {top['cell'][1]}))"
+
+
+def validation_rows() -> list[str]:
+    """One table row per evaluation under VALIDATION, paired with the one-critic source's
+    evaluation of the same setting and seeds when there is one."""
+    import json
+
+    found = {}
+    for path in sorted(VALIDATION.glob("*.json")):
+        m = VALIDATION_NAME.fullmatch(path.stem)
+        if m is None or (m["members"] is None) != (m["beta"] is None):
+            raise ValueError(f"{path}: not a name maze2d_critics.py reads (see its docstring)")
+        found[path] = (m, json.loads(path.read_text()))
+    one = {(m["source"], m["evaluation"], m["seed"]): r for m, r in found.values() if not m["beta"]}
+    rows = []
+    for m, r in sorted(found.values(), key=lambda x: (x[0]["source"], float(x[0]["beta"] or -1))):
+        base = one.get((m["source"], m["evaluation"], m["seed"]))
+        paired = "-" if m["beta"] is None else "not run" if base is None else _paired(r, base)
+        critics = "1" if m["members"] is None else f"{m['members']}, beta {m['beta']}"
+        rows.append(
+            f"| `{m['source']}` | {m['evaluation']} | {r['candidates']} | {critics} | {_seeds(r)} "
+            f"| {_fmt(r['normalized_score'])} (n={r['episodes']}) | {paired} | "
+            f"{r['success_rate']:.2f} | {_outside(r)} | {r['git_commit']}, {r['device']}, "
+            f"{r['date'][:10]} |"
+        )
+    return rows
+
+
+def write_report() -> None:
+    rows = validation_rows()
+    lines = [
+        "# Maze2D: choosing beta for a critic ensemble",
+        "",
+        "Written by `python benchmarks/maze2d_critics.py --report-only` from the evaluations in",
+        "`benchmarks/results/maze2d-pessimism/`: a set with K critics planning with the score",
+        "mean - beta * std (`ctp evaluate --critic-pessimism beta`), on validation seeds apart",
+        "from the report's, beside its one-critic source set on the same seeds. Paired: the",
+        "score minus the one critic's, episode by episode (mean ± s.e.). Outside: the episodes",
+        "that ended outside the goal disc, and the cell most of them ended in. Each file holds",
+        "its command.",
+        "",
+        "| source set | evaluation | candidates | critics | seeds | normalized score | paired with one critic | success | outside | commit, machine, date |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+    _write(REPORT, "\n".join(lines) + "\n")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--set", required=True, help="a finished set under benchmarks/checkpoints/")
+    parser.add_argument("--report-only", action="store_true", help="write the beta table only")
+    parser.add_argument("--set", help="a finished set under benchmarks/checkpoints/")
     parser.add_argument("--members", type=int, default=5, help="critics K (at least 2)")
     parser.add_argument(
         "--pessimism", type=float, default=1.0, help="beta of the planner's score (>= 0)"
     )
     parser.add_argument("--data-dir", type=Path, default=Path("data"))
     args = parser.parse_args()
+    if args.report_only:
+        write_report()
+        print(f"wrote {REPORT}")
+        return
+    if args.set is None:
+        parser.error("--set is required unless --report-only")
     if args.members < 2:
         parser.error(f"--members {args.members} must be at least 2")
     if not 0.0 <= args.pessimism < float("inf"):

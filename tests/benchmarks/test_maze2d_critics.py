@@ -95,3 +95,62 @@ def test_an_unfinished_set_is_refused(critics, monkeypatch, capsys):
         _main(critics, monkeypatch)
     assert "is not a finished set (no teacher.safetensors" in capsys.readouterr().err
     assert critics.calls == []
+
+
+def _validation(scores: list[float], finals: list[list[float]], seed: int = 2000) -> dict:
+    arrived = [None if s < 0 else 10 for s in scores]
+    return {
+        "env": "maze2d-large-v1",
+        "sampler": "ctm",
+        "steps": 1,
+        "candidates": 50,
+        "episodes": len(scores),
+        "seed": seed,
+        "normalized_score": {"mean": sum(scores) / len(scores), "stderr": 1.0},
+        "episode_scores": scores,
+        "episode_final_states": finals,
+        "episode_first_reward_steps": arrived,
+        "success_rate": sum(s > 0 for s in scores) / len(scores),
+        "git_commit": "abc1234",
+        "device": "AMD EPYC (1 threads)",
+        "date": "2026-12-18T13:00:00+00:00",
+    }
+
+
+def test_the_beta_report_pairs_each_ensemble_run_with_the_one_critic(critics, monkeypatch):
+    from ctp.envs.maze2d import MAZES
+
+    goal = [*MAZES["large"].goal, 0.0, 0.0]
+    trap = [5.0, 9.0, 0.0, 0.0]  # the centre of cell (5, 9), far from the goal
+    monkeypatch.setattr(critics, "VALIDATION", critics.tmp / "val")
+    monkeypatch.setattr(critics, "REPORT", critics.tmp / "val.md")
+    critics.VALIDATION.mkdir()
+    source = "maze2d-large-v1-goal_inpainting-teacher30000"
+    runs = {
+        f"{source}-ctm-1-seed2000": _validation([100.0, -2.0, -2.0], [goal, trap, trap]),
+        f"{source}-critics5-ctm-1-seed2000-beta1": _validation(
+            [110.0, 90.0, -2.0], [goal, goal, trap]
+        ),
+        f"{source}-critics5-ctm-1-seed3000-beta0": _validation([1.0, 2.0, 3.0], [goal] * 3, 3000),
+    }
+    for name, r in runs.items():
+        (critics.VALIDATION / f"{name}.json").write_text(json.dumps(r))
+    critics.write_report()
+    rows = [x for x in critics.REPORT.read_text().splitlines() if x.startswith(f"| `{source}`")]
+    assert len(rows) == 3
+    one, beta1 = (next(x for x in rows if f"| {c} |" in x) for c in ("1", "5, beta 1"))
+    assert "| 2000-2002 | 32.0 ± 1.0 (n=3) | - |" in one
+    assert "| 2 (2 in cell (5, 9)) |" in one
+    # paired: +10, +92, 0 -> mean 34.0, s.e. std([10, 92, 0]) / sqrt(3)
+    assert "| 2000-2002 | 66.0 ± 1.0 (n=3) | +34.0 ± 29.1 | 0.67 | 1 (1 in cell (5, 9)) |" in beta1
+    assert "abc1234, AMD EPYC (1 threads), 2026-12-18" in beta1
+    seed3000 = next(x for x in rows if "beta 0" in x)
+    assert "| not run | 1.00 | 0 |" in seed3000  # no one-critic run on those seeds
+
+
+def test_a_validation_file_of_another_name_is_refused(critics, monkeypatch):
+    monkeypatch.setattr(critics, "VALIDATION", critics.tmp / "val")
+    critics.VALIDATION.mkdir()
+    (critics.VALIDATION / "set-critics5-ctm-1-seed2000.json").write_text("{}")  # no beta
+    with pytest.raises(ValueError, match=r"not a name maze2d_critics\.py reads"):
+        critics.validation_rows()

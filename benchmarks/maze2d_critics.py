@@ -10,12 +10,14 @@ the same batches. The set's planner scores plans by mean_k V_k - beta * std_k V_
 copies the critics of a set that already trained them instead of fitting them again, so the
 sets differ in beta alone. Resumable: re-run the same command.
 
-beta is chosen on validation episodes apart from the report's seeds: evaluations written with
-`ctp evaluate <set> --seed 2000 --critic-pessimism <beta> --out
-benchmarks/results/maze2d-pessimism/<source>-critics<K>-<evaluation>-seed<S>-beta<beta>.json`,
-beside the one-critic source's `<source>-<evaluation>-seed<S>.json` on the same seeds.
-`--report-only` tables them in benchmarks/results/maze2d-pessimism.md, each paired with the
-one critic episode by episode, with where the episodes outside the goal ended.
+The planner's selection (beta, and the number of candidates N) is chosen on validation
+episodes apart from the report's seeds: evaluations written with `ctp evaluate <set> --seed
+2000 [--critic-pessimism <beta>] [--candidates <N>] --out
+benchmarks/results/maze2d-selection/<source>[-critics<K>]-<evaluation>[-n<N>]-seed<S>[-beta<beta>].json`
+(-critics<K> and -beta together), beside the one-critic source's `<source>-<evaluation>-seed<S>.json`
+(50 candidates) on the same seeds. `--report-only` tables them in
+benchmarks/results/maze2d-selection.md, each paired with that one episode by episode, with
+where the episodes outside the goal ended.
 
     python benchmarks/maze2d_critics.py --report-only
 """
@@ -30,11 +32,11 @@ from pathlib import Path
 from maze2d import CHECKPOINTS, RESULTS, _fmt, _paired, _seeds, _write
 
 COPIED = ["teacher.safetensors", "student.safetensors", "inverse_dynamics.safetensors"]
-VALIDATION = RESULTS / "maze2d-pessimism"
-REPORT = RESULTS / "maze2d-pessimism.md"
+VALIDATION = RESULTS / "maze2d-selection"
+REPORT = RESULTS / "maze2d-selection.md"
 VALIDATION_NAME = re.compile(
     r"(?P<source>.+?)(?:-critics(?P<members>\d+))?-(?P<evaluation>(?:ctm|diffusion)-\d+)"
-    r"(?:-seed(?P<seed>\d+))?(?:-beta(?P<beta>\d+(?:\.\d+)?))?"
+    r"(?:-n(?P<candidates>\d+))?(?:-seed(?P<seed>\d+))?(?:-beta(?P<beta>\d+(?:\.\d+)?))?"
 )
 
 
@@ -67,7 +69,7 @@ def _outside(r: dict) -> str:
 
 def validation_rows() -> list[str]:
     """One table row per evaluation under VALIDATION, paired with the one-critic source's
-    evaluation of the same setting and seeds when there is one."""
+    evaluation of the same sampler and seeds with 50 candidates when there is one."""
     import json
 
     found = {}
@@ -76,11 +78,20 @@ def validation_rows() -> list[str]:
         if m is None or (m["members"] is None) != (m["beta"] is None):
             raise ValueError(f"{path}: not a name maze2d_critics.py reads (see its docstring)")
         found[path] = (m, json.loads(path.read_text()))
-    one = {(m["source"], m["evaluation"], m["seed"]): r for m, r in found.values() if not m["beta"]}
+    one = {
+        (m["source"], m["evaluation"], m["seed"]): r
+        for m, r in found.values()
+        if m["beta"] is None and m["candidates"] is None
+    }
+
+    def order(x):
+        m, r = x
+        return (m["source"], m["members"] is not None, float(m["beta"] or 0), -r["candidates"])
+
     rows = []
-    for m, r in sorted(found.values(), key=lambda x: (x[0]["source"], float(x[0]["beta"] or -1))):
+    for m, r in sorted(found.values(), key=order):
         base = one.get((m["source"], m["evaluation"], m["seed"]))
-        paired = "-" if m["beta"] is None else "not run" if base is None else _paired(r, base)
+        paired = "not run" if base is None else "-" if base is r else _paired(r, base)
         critics = "1" if m["members"] is None else f"{m['members']}, beta {m['beta']}"
         rows.append(
             f"| `{m['source']}` | {m['evaluation']} | {r['candidates']} | {critics} | {_seeds(r)} "
@@ -94,17 +105,18 @@ def validation_rows() -> list[str]:
 def write_report() -> None:
     rows = validation_rows()
     lines = [
-        "# Maze2D: choosing beta for a critic ensemble",
+        "# Maze2D: choosing the planner's selection on validation seeds",
         "",
         "Written by `python benchmarks/maze2d_critics.py --report-only` from the evaluations in",
-        "`benchmarks/results/maze2d-pessimism/`: a set with K critics planning with the score",
-        "mean - beta * std (`ctp evaluate --critic-pessimism beta`), on validation seeds apart",
-        "from the report's, beside its one-critic source set on the same seeds. Paired: the",
-        "score minus the one critic's, episode by episode (mean ± s.e.). Outside: the episodes",
-        "that ended outside the goal disc, and the cell most of them ended in. Each file holds",
-        "its command.",
+        "`benchmarks/results/maze2d-selection/`, on validation seeds apart from the report's: a",
+        "set with K critics planning with the score mean - beta * std (`ctp evaluate",
+        "--critic-pessimism beta`), and the one-critic source set with fewer candidates",
+        "(`--candidates N`), beside the one-critic set with 50 candidates on the same seeds.",
+        "Paired: the score minus that one's, episode by episode (mean ± s.e.). Outside: the",
+        "episodes that ended outside the goal disc, and the cell most of them ended in. Each",
+        "file holds its command.",
         "",
-        "| source set | evaluation | candidates | critics | seeds | normalized score | paired with one critic | success | outside | commit, machine, date |",
+        "| source set | evaluation | candidates | critics | seeds | normalized score | paired with one critic, 50 candidates | success | outside | commit, machine, date |",
         "|---|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
@@ -113,7 +125,7 @@ def write_report() -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--report-only", action="store_true", help="write the beta table only")
+    parser.add_argument("--report-only", action="store_true", help="write the selection table")
     parser.add_argument("--set", help="a finished set under benchmarks/checkpoints/")
     parser.add_argument("--members", type=int, default=5, help="critics K (at least 2)")
     parser.add_argument(

@@ -132,13 +132,15 @@ def test_the_beta_report_pairs_each_ensemble_run_with_the_one_critic(critics, mo
             [110.0, 90.0, -2.0], [goal, goal, trap]
         ),
         f"{source}-critics5-ctm-1-seed3000-beta0": _validation([1.0, 2.0, 3.0], [goal] * 3, 3000),
+        f"{source}-ctm-1-n5-seed2000": _validation([50.0, 50.0, 50.0], [goal] * 3)
+        | {"candidates": 5},
     }
     for name, r in runs.items():
         (critics.VALIDATION / f"{name}.json").write_text(json.dumps(r))
     critics.write_report()
     rows = [x for x in critics.REPORT.read_text().splitlines() if x.startswith(f"| `{source}`")]
-    assert len(rows) == 3
-    one, beta1 = (next(x for x in rows if f"| {c} |" in x) for c in ("1", "5, beta 1"))
+    assert len(rows) == 4
+    one, beta1 = (next(x for x in rows if f"| 50 | {c} |" in x) for c in ("1", "5, beta 1"))
     assert "| 2000-2002 | 32.0 ± 1.0 (n=3) | - |" in one
     assert "| 2 (2 in cell (5, 9)) |" in one
     # paired: +10, +92, 0 -> mean 34.0, s.e. std([10, 92, 0]) / sqrt(3)
@@ -146,6 +148,8 @@ def test_the_beta_report_pairs_each_ensemble_run_with_the_one_critic(critics, mo
     assert "abc1234, AMD EPYC (1 threads), 2026-12-18" in beta1
     seed3000 = next(x for x in rows if "beta 0" in x)
     assert "| not run | 1.00 | 0 |" in seed3000  # no one-critic run on those seeds
+    fewer = next(x for x in rows if "| 5 | 1 |" in x)
+    assert "| 50.0 ± 1.0 (n=3) | +18.0 ± 34.0 | 1.00 | 0 |" in fewer
 
 
 def test_a_validation_file_of_another_name_is_refused(critics, monkeypatch):

@@ -784,20 +784,23 @@ def _retrained(all_results: dict, name: str, suffix: str, what: str) -> str:
     return "; ".join(cell for _, cell in sorted(cells)) or "not run"
 
 
-def _one_candidate_runs(name: str) -> list[dict]:
-    """CTP 1 step of `name` with one candidate per decision (no critic choice), per seed set."""
-    return [
-        r
-        for r in _candidate_runs(name)
-        if (r["sampler"], r["steps"], r["candidates"]) == ("ctm", 1, 1)
-    ]
+def _fewer_candidate_runs(name: str) -> list[dict]:
+    """CTP 1 step of `name` with fewer candidates per decision than 50 (one: no critic
+    choice), by N and then seed set."""
+    return [r for r in _candidate_runs(name) if (r["sampler"], r["steps"]) == ("ctm", 1)]
 
 
-def _one_candidate(name: str) -> str:
-    """The headline cell of `_one_candidate_runs`."""
+def _candidates(r: dict) -> str:
+    """'one candidate' or 'N candidates'."""
+    return "one candidate" if r["candidates"] == 1 else f"{r['candidates']} candidates"
+
+
+def _fewer_candidates(name: str) -> str:
+    """The headline cell of `_fewer_candidate_runs`."""
     cells = [
-        f"{_fmt(r['normalized_score'])} (n={r['episodes']}, seeds {_seeds(r)})"
-        for r in _one_candidate_runs(name)
+        f"{_fmt(r['normalized_score'])} (N = {r['candidates']}, n={r['episodes']}, seeds "
+        f"{_seeds(r)})"
+        for r in _fewer_candidate_runs(name)
     ]
     return "; ".join(cells) or "not run"
 
@@ -856,7 +859,7 @@ def _headline(all_results: dict, headline: dict) -> list[str]:
     student distilled for longer, with the teacher trained longer and with one candidate,
     diffusion K = 20 with one candidate, beside the paper's numbers."""
     lines = [
-        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 1 step, student distilled longer (ours) | CTP 1 step, teacher trained longer (ours) | CTP 1 step, one candidate (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | diffusion K=20, one candidate (ours) | paper CTP | paper Diffuser | paper RACTD |",
+        "| maze | set | CTP 1 step (ours) | CTP 1 step, other seeds (ours) | CTP 1 step, inverse dynamics retrained on other seeds (ours) | CTP 1 step, student distilled longer (ours) | CTP 1 step, teacher trained longer (ours) | CTP 1 step, fewer candidates (ours) | CTP 2 steps (ours) | diffusion K=20 (ours) | diffusion K=20, one candidate (ours) | paper CTP | paper Diffuser | paper RACTD |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id in MAZES.values():
@@ -878,7 +881,7 @@ def _headline(all_results: dict, headline: dict) -> list[str]:
                 _retrained(all_results, name, "idseed", "seed {:,}"),
                 _retrained(all_results, name, "student", "{:,} student steps"),
                 _retrained(all_results, name, "teacher", "{:,} teacher steps"),
-                _one_candidate(name),
+                _fewer_candidates(name),
                 *(_cell(by, key) for key in [("ctm", 2), ("diffusion", 20)]),
                 _cell(sweep, "diffusion-20"),
             ]
@@ -969,11 +972,11 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
                 f"- {_label(name)}: CTP-1 on seeds {_seeds(r)} {again:.1f} (n={r['episodes']}) vs "
                 f"paper Diffuser {diffuser}: {_verdict(again >= diffuser, diffuser - again)}"
             )
-        ones = _one_candidate_runs(name)
-        for r in ones:
+        fewer = _fewer_candidate_runs(name)
+        for r in fewer:
             one = r["normalized_score"]["mean"]
             out.append(
-                f"- {_label(name)}: CTP-1 with one candidate on seeds {_seeds(r)} {one:.1f} "
+                f"- {_label(name)}: CTP-1 with {_candidates(r)} on seeds {_seeds(r)} {one:.1f} "
                 f"(n={r['episodes']}) vs paper Diffuser {diffuser}: "
                 f"{_verdict(one >= diffuser, diffuser - one)}"
             )
@@ -986,11 +989,11 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
                 f"the same {n} episodes CTP-1 scores {same:.1f}: "
                 f"{_verdict(same >= d20_mean, d20_mean - same)}"
             )
-            for r in ones:
+            for r in fewer:
                 if r.get("seed", 0) == d20.get("seed", 0) and r["episodes"] >= n:
                     one_same = float(np.mean(r["episode_scores"][:n]))
                     out.append(
-                        f"- {_label(name)}: CTP-1 with one candidate on the same {n} episodes "
+                        f"- {_label(name)}: CTP-1 with {_candidates(r)} on the same {n} episodes "
                         f"{one_same:.1f} vs our diffusion-20 {d20_mean:.1f}: "
                         f"{_verdict(one_same >= d20_mean, d20_mean - one_same)}"
                     )

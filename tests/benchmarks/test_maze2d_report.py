@@ -256,6 +256,7 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
         _put(bench, f"{chosen}-student{n}-ctm-1", _evaluation("ctm", 1, score, 150, 900.0))
     one = _evaluation("ctm", 1, 152.0, 150, 300.0) | {"candidates": 1}
     _put(bench, f"{chosen}-ctm-1-n1", one)  # one candidate: no critic choice
+    _put(bench, f"{chosen}-ctm-1-n5", _evaluation("ctm", 1, 160.0, 150, 300.0) | {"candidates": 5})
     _put(bench, f"{chosen}-ctm-2-n1", _evaluation("ctm", 2, 1.0, 150, 300.0) | {"candidates": 1})
     d20 = _evaluation("diffusion", 20, 133.0, 30, 900.0) | {"candidates": 1}
     _put(bench, f"{chosen}-diffusion-20-n1", d20)  # the headline's one-candidate baseline
@@ -263,11 +264,13 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     assert bench.preset_sets() == {"maze2d-umaze-v1": chosen}
     bench.write_report()
     md = (bench.RESULTS / "maze2d.md").read_text()
+    assert "CTP-1 with 5 candidates on seeds 0-149 160.0 (n=150) vs paper Diffuser 113.9: met" in md
     assert (
         f"| maze2d-umaze-v1 | `{chosen}` | 140.0 ± 2.0 (n=150) | 150.0 ± 2.0 (n=30, seeds 200-229); "
         "110.0 ± 2.0 (n=150, seeds 1000-1149) | 60.0 ± 2.0 (n=150, seed 3); 30.0 ± 2.0 (n=150, "
         "seed 12) | 147.0 ± 2.0 (n=150, 5,000 student steps); 155.0 ± 2.0 (n=150, 20,000 "
-        "student steps) | not run | 152.0 ± 2.0 (n=150, seeds 0-149) | 145.0 ± 2.0 (n=150) | not run | "
+        "student steps) | not run | 152.0 ± 2.0 (N = 1, n=150, seeds 0-149); 160.0 ± 2.0 (N = 5, "
+        "n=150, seeds 0-149) | 145.0 ± 2.0 (n=150) | not run | "
         "133.0 ± 2.0 (n=30) | 154.1" in md
     )
     assert (

@@ -54,6 +54,11 @@ def trained_members(source: str, members: int) -> Path | None:
     return None
 
 
+def _short(commit: str) -> str:
+    """A commit's first 7 hex digits, keeping a "-dirty" mark."""
+    return commit[:7] + ("-dirty" if commit.endswith("-dirty") else "")
+
+
 def _outside(r: dict) -> str:
     """The episodes that ended outside the goal disc: how many, and the cell most ended in."""
     from maze2d_endings import endings
@@ -96,7 +101,7 @@ def validation_rows() -> list[str]:
         rows.append(
             f"| `{m['source']}` | {m['evaluation']} | {r['candidates']} | {critics} | {_seeds(r)} "
             f"| {_fmt(r['normalized_score'])} (n={r['episodes']}) | {paired} | "
-            f"{r['success_rate']:.2f} | {_outside(r)} | {r['git_commit']}, {r['device']}, "
+            f"{r['success_rate']:.2f} | {_outside(r)} | {_short(r['git_commit'])}, {r['device']}, "
             f"{r['date'][:10]} |"
         )
     return rows

@@ -6,8 +6,9 @@ CTP-versus-diffusion latency ratio.
 
 `CriticEnsemble` is K such MLPs from K initialisations, fitted on the same batches and evaluated
 as one batched matmul per layer. The planner can rank plans by a pessimistic score
-mean_k V_k - beta * std_k V_k (`selection_values`): plans unlike any in the data, such as those
-that pass through a wall, are where the members disagree (docs/choices.md).
+mean_k V_k - beta * std_k V_k (`selection_values`), the members' spread standing for how far a
+plan is from those the critics were fitted on; what it changed on Maze2D Large is measured in
+docs/choices.md ("The Large critic's choice, measured").
 """
 
 from __future__ import annotations

@@ -147,6 +147,24 @@ def test_parts_saved_before_the_key_named_workers_resume_as_one_worker(
     assert resumed["workers"] == 1
 
 
+def test_parts_saved_before_the_key_named_the_critics_beta_resume_as_beta_0(
+    tmp_path, tiny_run, short_task, monkeypatch
+):
+    whole = _evaluate(tiny_run, tmp_path / "whole.json")
+    out = tmp_path / "eval.json"
+    _stopped(tiny_run, out, monkeypatch)
+    (part,) = partial_dir(out).glob("part-*.json")
+    saved = json.loads(part.read_text())
+    assert saved["key"]["critic_pessimism"] == 0.0
+    del saved["key"]["critic_pessimism"]  # as the parts of the earlier version were written
+    part.write_text(json.dumps(saved))
+    with pytest.raises(CTPError, match=r"evaluated critic_pessimism=0.0, this evaluation has 1.0"):
+        _evaluate(tiny_run, out, pessimism=1.0, resume=True)
+    resumed = _evaluate(tiny_run, out, resume=True)
+    assert resumed["episode_scores"] == whole["episode_scores"]
+    assert resumed["critic_pessimism"] == 0.0
+
+
 def test_parts_saved_before_final_states_resume_with_none_for_their_episodes(
     tmp_path, tiny_run, short_task, monkeypatch
 ):

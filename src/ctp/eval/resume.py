@@ -28,7 +28,7 @@ PART_FORMAT = 1  # the layout of a part file; a part of another layout is refuse
 RUN_FILES = ("config.json", "normalizers.json")  # with every *.safetensors of the run folder
 _SAVED = [f.name for f in dataclasses.fields(EvalRun) if f.name != "recordings"]
 PART_INFO = ("session", "episodes", "wall_seconds", "git_commit", "device", "command", "date")
-KEY_DEFAULTS = {"workers": 1}  # key entries added after parts were saved without them
+KEY_DEFAULTS = {"workers": 1, "critic_pessimism": 0.0}  # added after parts were saved without them
 RUN_ADDED = ("final_states",)  # EvalRun lists added after parts were saved without them
 
 

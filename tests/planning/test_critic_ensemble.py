@@ -16,12 +16,12 @@ from ctp.planning.planner import Planner
 from helpers import tiny_config
 
 
-def _member(ensemble: CriticEnsemble, k: int) -> Critic:
-    """Member k of `ensemble` as a plain `Critic` with the same weights."""
+def _member(ensemble: CriticEnsemble, k: int, horizon: int = 5) -> Critic:
+    """Member k of `ensemble` (built for plans of `horizon` states) as a plain `Critic` with
+    the same weights."""
     layers = len(ensemble.weights) - 1
-    hidden = ensemble.weights[0].shape[2]
-    obs_dim_times_horizon = ensemble.weights[0].shape[1]
-    critic = Critic(obs_dim=obs_dim_times_horizon // 5, horizon=5, hidden=hidden, layers=layers)
+    flat, hidden = ensemble.weights[0].shape[1:]  # H * D, the first hidden width
+    critic = Critic(obs_dim=flat // horizon, horizon=horizon, hidden=hidden, layers=layers)
     linears = [m for m in critic.mlp.net if isinstance(m, torch.nn.Linear)]
     with torch.no_grad():
         for linear, w, b in zip(linears, ensemble.weights, ensemble.biases, strict=True):

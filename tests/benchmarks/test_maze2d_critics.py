@@ -10,8 +10,12 @@ import pytest
 from helpers import tiny_config
 
 SOURCE = "maze2d-umaze-v1-goal_inpainting-teacher10000-id20000-idnoise0.02-absorbing-critic50000"
-COPIED = ["normalizers.json", "teacher.safetensors", "student.safetensors"]
-COPIED.append("inverse_dynamics.safetensors")
+COPIED = [
+    "normalizers.json",
+    "teacher.safetensors",
+    "student.safetensors",
+    "inverse_dynamics.safetensors",
+]
 
 
 @pytest.fixture

@@ -785,8 +785,8 @@ def _retrained(all_results: dict, name: str, suffix: str, what: str) -> str:
 
 
 def _fewer_candidate_runs(name: str) -> list[dict]:
-    """CTP 1 step of `name` with fewer candidates per decision than 50 (one: no critic
-    choice), by N and then seed set."""
+    """CTP 1 step of `name` with another number of candidates per decision than 50 (`-n<N>`
+    runs, all fewer so far; one: no critic choice), by N and then seed set."""
     return [r for r in _candidate_runs(name) if (r["sampler"], r["steps"]) == ("ctm", 1)]
 
 

@@ -129,40 +129,34 @@ def test_parts_of_another_evaluation_are_refused_by_name(
         _evaluate(tiny_run, out, resume=True)
 
 
-def test_parts_saved_before_the_key_named_workers_resume_as_one_worker(
-    tmp_path, tiny_run, short_task, monkeypatch
+@pytest.mark.parametrize(
+    ("field", "default", "other", "message"),
+    [
+        ("workers", 1, {"workers": 2}, r"evaluated workers=1, this evaluation has 2"),
+        (
+            "critic_pessimism",
+            0.0,
+            {"pessimism": 1.0},
+            r"evaluated critic_pessimism=0.0, this evaluation has 1.0",
+        ),
+    ],
+)
+def test_parts_saved_before_the_key_named_a_setting_resume_at_its_default(
+    tmp_path, tiny_run, short_task, monkeypatch, field, default, other, message
 ):
     whole = _evaluate(tiny_run, tmp_path / "whole.json")
     out = tmp_path / "eval.json"
     _stopped(tiny_run, out, monkeypatch)
     (part,) = partial_dir(out).glob("part-*.json")
     saved = json.loads(part.read_text())
-    assert saved["key"]["workers"] == 1
-    del saved["key"]["workers"]  # as the parts of the earlier version were written
+    assert saved["key"][field] == default
+    del saved["key"][field]  # as the parts of the earlier version were written
     part.write_text(json.dumps(saved))
-    with pytest.raises(CTPError, match=r"evaluated workers=1, this evaluation has 2"):
-        _evaluate(tiny_run, out, workers=2, resume=True)
+    with pytest.raises(CTPError, match=message):
+        _evaluate(tiny_run, out, resume=True, **other)
     resumed = _evaluate(tiny_run, out, resume=True)
     assert resumed["episode_scores"] == whole["episode_scores"]
-    assert resumed["workers"] == 1
-
-
-def test_parts_saved_before_the_key_named_the_critics_beta_resume_as_beta_0(
-    tmp_path, tiny_run, short_task, monkeypatch
-):
-    whole = _evaluate(tiny_run, tmp_path / "whole.json")
-    out = tmp_path / "eval.json"
-    _stopped(tiny_run, out, monkeypatch)
-    (part,) = partial_dir(out).glob("part-*.json")
-    saved = json.loads(part.read_text())
-    assert saved["key"]["critic_pessimism"] == 0.0
-    del saved["key"]["critic_pessimism"]  # as the parts of the earlier version were written
-    part.write_text(json.dumps(saved))
-    with pytest.raises(CTPError, match=r"evaluated critic_pessimism=0.0, this evaluation has 1.0"):
-        _evaluate(tiny_run, out, pessimism=1.0, resume=True)
-    resumed = _evaluate(tiny_run, out, resume=True)
-    assert resumed["episode_scores"] == whole["episode_scores"]
-    assert resumed["critic_pessimism"] == 0.0
+    assert resumed[field] == default
 
 
 def test_parts_saved_before_final_states_resume_with_none_for_their_episodes(

@@ -79,8 +79,10 @@ def member_values(critic: nn.Module, plan: Tensor) -> Tensor:
 def selection_values(critic: nn.Module, plan: Tensor, pessimism: float) -> Tensor:
     """The planner's score of each plan, (B, H, D) -> (B,): V(x) for one critic; for an
     ensemble, mean_k V_k(x) - pessimism * std_k V_k(x) (std over the K members, unbiased)."""
-    v = member_values(critic, plan)  # (K, B)
-    if v.shape[0] == 1 or pessimism == 0.0:
+    v = critic(plan)  # (B,) for one critic, (K, B) for an ensemble
+    if v.dim() == 1:
+        return v
+    if pessimism == 0.0:
         return v.mean(dim=0)
     return v.mean(dim=0) - pessimism * v.std(dim=0)
 

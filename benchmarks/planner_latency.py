@@ -7,19 +7,23 @@ the critic + inverse-dynamics cost relative to one denoiser evaluation, and the 
 ceiling (2K - 1 + c) / (1 + c).
 
     python benchmarks/planner_latency.py RUN_DIR [--envs 1 16 50 150] [--candidates 50]
+
+CPU threads: `--threads`, else $CTP_THREADS, else torch's own count; the JSON's machine names it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from ctp.errors import CTPError
 from ctp.eval.latency import component_costs, measure_latency
-from ctp.models import load_run
+from ctp.models import load_run, read_run_config
 from ctp.planning.planner import Planner
 from ctp.provenance import provenance
 
@@ -38,7 +42,17 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--out", type=Path, default=None, help="write the rows as JSON here")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = parser.parse_args()
+    threads = os.environ.get("CTP_THREADS") if args.threads is None else args.threads
+    if threads is not None:
+        if not str(threads).isdigit() or int(threads) < 1:
+            parser.error(f"threads {threads!r} is not a positive integer")
+        torch.set_num_threads(int(threads))
+    try:
+        read_run_config(args.run_dir)
+    except CTPError as error:
+        parser.error(str(error))
 
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     rows = []

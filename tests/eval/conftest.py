@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
-from pathlib import Path
 from types import SimpleNamespace
 
 import gymnasium
@@ -191,13 +190,3 @@ def tiny_planner(tiny_models):
 
     yield make
     torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="session")
-def tiny_run(tmp_path_factory, umaze_dataset) -> Path:
-    """A run folder of the `tiny` preset trained on the small U-maze dataset (about 2 s)."""
-    from ctp.config import preset
-    from ctp.training.train import train
-
-    out = tmp_path_factory.mktemp("tiny_run") / "run"
-    return train(preset("tiny", "maze2d-umaze-v1"), umaze_dataset, out, progress=False)

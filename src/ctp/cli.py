@@ -119,7 +119,7 @@ class Evaluate:
     seed: int = 0
     """Seed of episode resets and planner noise."""
     goal_inpainting: bool = False
-    """Maze2D: also fix the plan's last state to the goal (Diffuser's convention)."""
+    """Maze2D: also fix the plan's last state to the goal (always on for a run trained with it)."""
     device: str = "auto"
     """auto, cpu or cuda[:i]."""
     precision: Literal["auto", "fp32", "bf16"] = "auto"

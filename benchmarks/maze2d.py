@@ -952,31 +952,32 @@ def _verdict(ok: bool, miss: float, unit: str = "") -> str:
 
 
 def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
-    """The issue's targets, met or missed, per set; the 10-minute U-Maze evaluation for the sets
-    in `timed`."""
-    out = []
+    """The issue's targets, met or missed, one list item per set with its verdicts below it; the
+    10-minute U-Maze evaluation for the sets in `timed`."""
+    groups: dict[str, list[str]] = {}
     for name, results in all_results.items():
         by = {(r["sampler"], r["steps"]): r for r in results}
         if ("ctm", 1) not in by:
             continue
+        out = groups.setdefault(name, [])
         ctp = by[("ctm", 1)]
         ours = ctp["normalized_score"]["mean"]
         diffuser = PAPER[_env(name)]["Diffuser"][0]
         out.append(
-            f"- {_label(name)}: CTP-1 {ours:.1f} (n={ctp['episodes']}) vs paper Diffuser {diffuser}: "
+            f"CTP-1 {ours:.1f} (n={ctp['episodes']}) vs paper Diffuser {diffuser}: "
             f"{_verdict(ours >= diffuser, diffuser - ours)}"
         )
         for r in _reruns(name, "ctm-1", "fp32"):
             again = r["normalized_score"]["mean"]
             out.append(
-                f"- {_label(name)}: CTP-1 on seeds {_seeds(r)} {again:.1f} (n={r['episodes']}) vs "
+                f"CTP-1 on seeds {_seeds(r)} {again:.1f} (n={r['episodes']}) vs "
                 f"paper Diffuser {diffuser}: {_verdict(again >= diffuser, diffuser - again)}"
             )
         fewer = _fewer_candidate_runs(name)
         for r in fewer:
             one = r["normalized_score"]["mean"]
             out.append(
-                f"- {_label(name)}: CTP-1 with {_candidates(r)} on seeds {_seeds(r)} {one:.1f} "
+                f"CTP-1 with {_candidates(r)} on seeds {_seeds(r)} {one:.1f} "
                 f"(n={r['episodes']}) vs paper Diffuser {diffuser}: "
                 f"{_verdict(one >= diffuser, diffuser - one)}"
             )
@@ -985,7 +986,7 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
             n, d20_mean = d20["episodes"], d20["normalized_score"]["mean"]
             same = float(np.mean(ctp["episode_scores"][:n]))  # episode i starts from seed + i
             out.append(
-                f"- {_label(name)}: CTP-1 {ours:.1f} vs our diffusion-20 {d20_mean:.1f} (n={n}); on "
+                f"CTP-1 {ours:.1f} vs our diffusion-20 {d20_mean:.1f} (n={n}); on "
                 f"the same {n} episodes CTP-1 scores {same:.1f}: "
                 f"{_verdict(same >= d20_mean, d20_mean - same)}"
             )
@@ -993,14 +994,12 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
                 if r.get("seed", 0) == d20.get("seed", 0) and r["episodes"] >= n:
                     one_same = float(np.mean(r["episode_scores"][:n]))
                     out.append(
-                        f"- {_label(name)}: CTP-1 with {_candidates(r)} on the same {n} episodes "
+                        f"CTP-1 with {_candidates(r)} on the same {n} episodes "
                         f"{one_same:.1f} vs our diffusion-20 {d20_mean:.1f}: "
                         f"{_verdict(one_same >= d20_mean, d20_mean - one_same)}"
                     )
         else:
-            out.append(
-                f"- {_label(name)}: CTP-1 vs our diffusion-20: not measured (diffusion-20 not run)"
-            )
+            out.append("CTP-1 vs our diffusion-20: not measured (diffusion-20 not run)")
         sweep = _one_candidate_sweep(name)
         if "ctm-1" in sweep and "diffusion-20" in sweep:
             one, d20 = sweep["ctm-1"], sweep["diffusion-20"]
@@ -1008,25 +1007,30 @@ def _targets(all_results: dict, races: dict, timed: set) -> list[str]:
             one_mean = float(np.mean(one["episode_scores"][:n]))
             d20_mean = float(np.mean(d20["episode_scores"][:n]))
             out.append(
-                f"- {_label(name)}: with one candidate each, on the same {n} episodes, CTP-1 "
+                f"with one candidate each, on the same {n} episodes, CTP-1 "
                 f"{one_mean:.1f} vs our diffusion-20 {d20_mean:.1f}: "
                 f"{_verdict(one_mean >= d20_mean, d20_mean - one_mean)}"
             )
         if name in timed:
             out += _eval_time_targets(name, ctp)
     for name, race in _each_race(races):
+        out = groups.setdefault(name, [])
         for precision, r in _precisions(race):
             ratio, ceiling = r["ratio_20_over_1"], r["ratio_ceiling"]
             ctp_ms = r["latency_ms"]["ctm-1"]["median_ms"]
             need = max(30.0, 0.9 * ceiling)
             out.append(
-                f"- {_label(name)}, {precision}: latency ratio {ratio:.1f}x{_ratio_spread(r)} "
+                f"{precision}: latency ratio {ratio:.1f}x{_ratio_spread(r)} "
                 "(target >= 30x and "
                 f">= 90 % of {ceiling:.1f}x: {_verdict(ratio >= need, need - ratio, 'x')}); "
                 f"CTP-1 {ctp_ms:.1f} ms (target <= 15 ms: {_verdict(ctp_ms <= 15, ctp_ms - 15, ' ms')}); "
                 f"{_machine(race)}, commit {race['git_commit'][:7]}"
             )
-    return out
+    return [
+        line
+        for name, out in groups.items()
+        for line in [f"- {_label(name)}:"] + [f"  - {text}" for text in out]
+    ]
 
 
 def _unfinished() -> list[str]:
@@ -1328,7 +1332,7 @@ def _eval_time_targets(name: str, ctp: dict) -> list[str]:
         minutes = r["wall_seconds"] / 60
         same = sum(a == b for a, b in zip(r["episode_scores"], ctp["episode_scores"], strict=False))
         out.append(
-            f"- {_label(name)}: 150-episode CTP-1 evaluation ({r.get('precision', 'fp32')}) "
+            f"150-episode CTP-1 evaluation ({r.get('precision', 'fp32')}) "
             f"{minutes:.1f} min with "
             f"{r.get('processes', 1)} process(es) on {_machine(r)}, {r['num_envs']} envs at a time "
             f"per process (target <= 10 min: {_verdict(minutes <= 10, minutes - 10, ' min')})"

@@ -45,6 +45,18 @@ def _evaluation(sampler: str, steps: int, score: float, episodes: int, wall_s: f
     }
 
 
+def _verdicts(md: str, label: str) -> list[str]:
+    """The Targets section's verdicts listed under the set `label`, from every list of it."""
+    lines = md.split("## Targets")[1].split("\n")
+    found, under = [], False
+    for line in lines:
+        if line.startswith("- "):
+            under = line == f"- {label}:"
+        elif under and line.startswith("  - "):
+            found.append(line[4:])
+    return found
+
+
 def _race(ctp_ms: float, d20_ms: float, c: float) -> dict:
     lat = {f"ctm-{s}": {"median_ms": ctp_ms * s} for s in (1, 2)}
     lat |= {f"diffusion-{k}": {"median_ms": ctp_ms * (2 * k - 1)} for k in (1, 2, 5, 10, 40)}
@@ -108,7 +120,9 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert "| 100.0 ± 2.0 | - | 0.90 | - | - | 100.0 (16 x 1) |" in md  # fields not recorded
     assert "| 110.0 ± 2.0 | - | 0.90 | - | - | 100.0 (16 x 1) |" in md  # only the returns
     assert "| maze2d-large-v1, goal-arrival paths | 125.0 ± 2.0 (n=150) | not run |" in md
-    assert "- maze2d-large-v1, goal-arrival paths: CTP-1 125.0 (n=150) vs paper Diffuser" in md
+    assert "CTP-1 125.0 (n=150) vs paper Diffuser 123.0: met" in _verdicts(
+        md, "maze2d-large-v1, goal-arrival paths"
+    )
     assert "CTP-1 100.0 vs our diffusion-20 110.0 (n=30); on the same 30 episodes CTP-1" in md
     assert "episodes CTP-1 scores 100.0: missed by 10.0" in md
     assert "evaluation (fp32) 15.0 min with 1 process(es) on CPU, 16 envs" in md
@@ -116,11 +130,11 @@ def test_report_reads_every_file_and_states_each_miss(bench):
     assert "7.0 min with 2 process(es)" in md
     assert "(target <= 10 min: met); 147 of 150 episode scores equal the above" in md
     # ratio 20x against max(30, 0.9 * 39) = 35.1x; 16 ms against 15 ms
-    assert (
-        "joined trajectory, fp32: latency ratio 20.0x (target >= 30x and >= 90 % of 39.0x: missed by 15.1x)"
-        in md
+    race = [v for v in _verdicts(md, "maze2d-umaze-v1, joined trajectory") if "latency" in v]
+    assert race[0].startswith(
+        "fp32: latency ratio 20.0x (target >= 30x and >= 90 % of 39.0x: missed by 15.1x); "
+        "CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms)"
     )
-    assert "CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms)" in md
     assert "CPU, commit abcdef0, 2026-12-12: `benchmarks/maze2d.py --evals`" in md
     assert "| 15.0 | abcdef0 | CPU | 2026-12-12 |" in md  # commit, machine and date of a row
     assert (
@@ -162,32 +176,35 @@ def test_a_met_latency_target_says_so_and_every_switch_s_race_gets_its_own_verdi
     bench.write_report()
     md = (bench.RESULTS / "maze2d.md").read_text()
     label = "maze2d-medium-v1, joined trajectory"
+    verdicts = _verdicts(md, label)
     assert (
-        f"{label}, fp32: latency ratio 25.0x (target >= 30x and >= 90 % of 35.5x: missed by 7.0x)"
-        in md
+        "fp32: latency ratio 25.0x (target >= 30x and >= 90 % of 35.5x: missed by 7.0x); "
+        "CTP-1 20.0 ms (target <= 15 ms: missed by 5.0 ms); CPU, commit abcdef0" in verdicts
     )
     assert f"{label}, fp32: CTP-1 20.0 ms, diffusion-20 500.0 ms" in md
     assert (
-        f"{label}, bf16 autocast: latency ratio 38.0x (target >= 30x and >= 90 % of 35.5x: met); "
-        "CTP-1 10.0 ms (target <= 15 ms: met)" in md
+        "bf16 autocast: latency ratio 38.0x (target >= 30x and >= 90 % of 35.5x: met); "
+        "CTP-1 10.0 ms (target <= 15 ms: met); CPU, commit abcdef0" in verdicts
     )
     assert f"{label}, bf16 autocast: CTP-1 10.0 ms, diffusion-20 380.0 ms, ratio 38.0x" in md
     assert (
-        f"{label}, fp32, torch.compile: latency ratio 30.0x (target >= 30x and >= 90 % of 32.7x: "
-        "met); CTP-1 14.0 ms (target <= 15 ms: met)" in md
+        "fp32, torch.compile: latency ratio 30.0x (target >= 30x and >= 90 % of 32.7x: "
+        "met); CTP-1 14.0 ms (target <= 15 ms: met); CPU, commit abcdef0" in verdicts
     )
     assert (
-        f"{label}, fp32, 2 threads: latency ratio 31.0x, rounds' quartiles 29.0-33.5x (target "
-        ">= 30x and >= 90 % of 37.2x: missed by 2.5x); CTP-1 8.0 ms (target <= 15 ms: met)" in md
+        "fp32, 2 threads: latency ratio 31.0x, rounds' quartiles 29.0-33.5x (target "
+        ">= 30x and >= 90 % of 37.2x: missed by 2.5x); CTP-1 8.0 ms (target <= 15 ms: met); "
+        "CPU, commit abcdef0" in verdicts
     )
     assert f"{label}, fp32, 2 threads: CTP-1 8.0 ms, diffusion-20 248.0 ms, ratio 31.0x, " in md
     assert (
-        f"{label}, fp32, torch.compile, 2 threads: latency ratio 35.0x (target >= 30x and >= 90 % "
-        "of 37.2x: met); CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms)" in md
+        "fp32, torch.compile, 2 threads: latency ratio 35.0x (target >= 30x and >= 90 % "
+        "of 37.2x: met); CTP-1 16.0 ms (target <= 15 ms: missed by 1.0 ms); CPU, commit abcdef0"
+        in verdicts
     )
     assert (
-        f"{label}, fp32, 2 workers x 1 thread: latency ratio 36.4x (target >= 30x and >= 90 % "
-        "of 37.2x: met); CTP-1 11.0 ms (target <= 15 ms: met)" in md
+        "fp32, 2 workers x 1 thread: latency ratio 36.4x (target >= 30x and >= 90 % "
+        "of 37.2x: met); CTP-1 11.0 ms (target <= 15 ms: met); CPU, commit abcdef0" in verdicts
     )
     assert bench._verdict(False, 0.03, "x") == "missed by 0.03x"  # not "0.0x"
     assert bench._verdict(False, 0.06, "x") == "missed by 0.1x"
@@ -217,7 +234,7 @@ def test_runs_with_a_longer_teacher_get_their_own_rows(bench):
     md = (bench.RESULTS / "maze2d.md").read_text()
     label = "maze2d-medium-v1, per-target episodes, goal inpainted at H-1, teacher 30,000 steps"
     assert f"| {label} | 60.0 ± 2.0 (n=150) |" in md
-    assert f"- {label}: CTP-1 60.0 (n=150) vs paper Diffuser 121.5: missed by 61.5" in md
+    assert "CTP-1 60.0 (n=150) vs paper Diffuser 121.5: missed by 61.5" in _verdicts(md, label)
     assert bench._label(f"{base}-teacher5000").endswith("H-1, teacher 5,000 steps")
     assert f"{label}, inverse dynamics 20,000 steps | 70.0 ± 2.0 (n=150) |" in md
     rel = f"{label}, inverse dynamics 20,000 steps on its first 2 dims (x, y) relative to s_k"
@@ -304,17 +321,23 @@ def test_the_headline_rows_are_the_sets_trained_as_the_preset_trains_today(bench
     )
     assert "CTP-1 99.0" not in headline and "CTP-1 99.0 (n=150)" in every
     # the 10-minute target times the benchmark's own U-Maze set: the headline one now
+    (label,) = [
+        line[2:-1]
+        for line in headline.split("\n")
+        if line.startswith("- maze2d-umaze-v1") and line.endswith("noise 0.02 on s_(k+M):")
+    ]
+    assert "teacher 10,000 steps, inverse dynamics 20,000 steps, trained with noise" in label
+    verdicts = _verdicts(md, label)
     assert (
-        "teacher 10,000 steps, inverse dynamics 20,000 steps, trained with noise 0.02 on "
-        in headline
+        "150-episode CTP-1 evaluation (fp32) 15.0 min with 1 process(es) on CPU, 16 envs at a "
+        "time per process (target <= 10 min: missed by 5.0 min)" in verdicts
     )
-    assert "s_(k+M): 150-episode CTP-1 evaluation (fp32) 15.0 min with 1 process(es)" in headline
     # the bf16 re-run of the same episodes is timed too, and compared episode by episode
     assert (
-        "evaluation (bf16) 10.0 min with 1 process(es) on CPU, 16 envs at a time per process"
-        in headline
+        "150-episode CTP-1 evaluation (bf16) 10.0 min with 1 process(es) on CPU, 16 envs at a "
+        "time per process (target <= 10 min: met); 150 of 150 episode scores equal the above"
+        in verdicts
     )
-    assert "(target <= 10 min: met); 150 of 150 episode scores equal the above" in headline
     # every evaluation carries its seeds; the re-run sits beside the set's other rows
     assert "| ctm | 1 | 1 | fp32 | 150 | 1000-1149 | 110.0 ± 2.0 |" in md
     assert "| ctm | 2 | 2 | fp32 | 150 | 0-149 | 145.0 ± 2.0 |" in md
@@ -457,11 +480,15 @@ def test_fewer_candidates_get_their_own_table_paired_with_fifty(bench):
         ["10", "1000-1029"],
     ]
     assert "ctm 7" not in table
+    verdicts = _verdicts(md, label)
     assert (
-        f"- {label}: CTP-1 with one candidate on seeds 0-149 130.0 (n=150) vs paper Diffuser "
-        "123.0: met" in md
+        "CTP-1 with one candidate on seeds 0-149 130.0 (n=150) vs paper Diffuser 123.0: met"
+        in verdicts
     )
-    assert f"- {label}: CTP-1 with one candidate on seeds 1000-1029 120.0 (n=30) vs" in md
+    assert (
+        "CTP-1 with one candidate on seeds 1000-1029 120.0 (n=30) vs paper Diffuser 123.0: "
+        "missed by 3.0" in verdicts
+    )
     assert f"| {label} | ctm, N = 1 | 1 | 1 |" in md  # every evaluation, with its candidates
     report = json.loads((bench.RESULTS / "maze2d.json").read_text())
     assert [r["candidates"] for r in report["candidates"][base]] == [1, 1, 10]
@@ -503,8 +530,8 @@ def test_one_candidate_sweeps_get_their_table_headline_cell_and_paired_verdict(b
         "not run | 125.0 ± 2.0 (n=30) | not run | -10.0 ± 5.6 (first 30) |" in table
     )
     assert (
-        f"- {label}: with one candidate each, on the same 30 episodes, CTP-1 130.0 vs our "
-        "diffusion-20 140.0: missed by 10.0" in md
+        "with one candidate each, on the same 30 episodes, CTP-1 130.0 vs our "
+        "diffusion-20 140.0: missed by 10.0" in _verdicts(md, label)
     )
     # the fewer-candidates table pairs diffusion K = 20 with its 50-candidate run, first 30
     _put(bench, f"{base}-diffusion-20", _evaluation("diffusion", 20, 120.0, 10, 3000.0))

@@ -8,6 +8,8 @@ import sys
 import pytest
 import torch
 
+FAST = "--diffusion-steps 2 --repeats 1"  # K = 2: 2K - 1 = 3 denoiser evaluations
+
 
 def _run(load_benchmark, monkeypatch, *args: str) -> None:
     script = load_benchmark("planner_latency.py")
@@ -25,24 +27,8 @@ def restore_threads():
 def test_rows_ratio_and_ceiling(load_benchmark, monkeypatch, tiny_run, tmp_path, restore_threads):
     out = tmp_path / "latency.json"
     monkeypatch.delenv("CTP_THREADS", raising=False)
-    _run(
-        load_benchmark,
-        monkeypatch,
-        str(tiny_run),
-        "--envs",
-        "1",
-        "2",
-        "--candidates",
-        "3",
-        "--diffusion-steps",
-        "2",
-        "--repeats",
-        "1",
-        "--threads",
-        "2",
-        "--out",
-        str(out),
-    )
+    args = [*f"{FAST} --envs 1 2 --candidates 3 --threads 2 --out".split(), str(out)]
+    _run(load_benchmark, monkeypatch, str(tiny_run), *args)
     report = json.loads(out.read_text())
     assert report["device"].endswith("(2 threads)")
     cpu = [row for row in report["rows"] if row["device"] == "cpu"]
@@ -52,7 +38,6 @@ def test_rows_ratio_and_ceiling(load_benchmark, monkeypatch, tiny_run, tmp_path,
         assert row["ratio"] == pytest.approx(
             row["diffusion"]["median_ms"] / row["ctp"]["median_ms"]
         )
-        # K = 2 Heun steps are 2K - 1 = 3 denoiser evaluations
         assert row["ratio_ceiling"] == pytest.approx((3 + row["c"]) / (1 + row["c"]))
 
 
@@ -61,21 +46,8 @@ def test_threads_from_the_environment(
 ):
     out = tmp_path / "latency.json"
     monkeypatch.setenv("CTP_THREADS", "2")
-    _run(
-        load_benchmark,
-        monkeypatch,
-        str(tiny_run),
-        "--envs",
-        "1",
-        "--candidates",
-        "2",
-        "--diffusion-steps",
-        "2",
-        "--repeats",
-        "1",
-        "--out",
-        str(out),
-    )
+    args = [*f"{FAST} --envs 1 --candidates 2 --out".split(), str(out)]
+    _run(load_benchmark, monkeypatch, str(tiny_run), *args)
     assert json.loads(out.read_text())["device"].endswith("(2 threads)")
 
 

@@ -11,17 +11,24 @@ against the maze: the cells from the goal of plan[1] (the state the inverse dyna
 whether the first chord s -> plan[1] or any chord is blocked (comes closer to a wall than the
 ball's radius and than its start already is: it cuts through a wall or clips a corner; a ball
 pressed against a wall is not blocked by moving off it), and the length of the first jump, for
-the critic's choice and for the average candidate. One JSON per maze under
-benchmarks/results/maze2d-choice/, the tables in benchmarks/results/maze2d-choice.md.
+the critic's choice and for the average candidate. Settings of `--probe-settings` only plan
+at the probed states, with no replay of their own (for settings too slow to replay). One JSON
+per check under benchmarks/results/maze2d-choice/, named by `--name` (the maze's env id if
+none), the tables in benchmarks/results/maze2d-choice.md.
 
     python benchmarks/maze2d_choice.py --maze large --episodes 3 28 --runs \\
         maze2d-large-v1-goal_inpainting-teacher10000-id20000-idnoise0.05-student1000-adaptivedsm-absorbing-critic50000
+    python benchmarks/maze2d_choice.py --maze large --episodes 0 25 26 \\
+        --settings ctm:1:50 diffusion:1:50 --probe-settings diffusion:20:50 \\
+        --name maze2d-large-v1-teacher30000 --runs \\
+        maze2d-large-v1-goal_inpainting-teacher30000-id20000-idnoise0.05-student1000-adaptivedsm-absorbing-critic50000
     python benchmarks/maze2d_choice.py --report-only
 """
 
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 
@@ -36,6 +43,7 @@ EVALUATIONS = RESULTS / "maze2d"
 SETTINGS = [("diffusion", 20, 50), ("diffusion", 20, 1), ("ctm", 1, 50)]
 STILL_SPEED = 0.1  # |qvel| below this outside the goal disc counts as standing still
 MEASURES = ("next_cells", "first_chord_blocked", "blocked", "first_jump")
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 
 def label(sampler: str, steps: int, candidates: int) -> str:
@@ -175,9 +183,17 @@ def replay(planner, env_id: str, episode: int, seed: int) -> tuple[np.ndarray, f
     return rec.observations, float(done.normalized_scores[0])
 
 
-def measure_run(env_id: str, run: str, episodes: list[int], settings, probe_every: int, seed: int):
-    """Every setting's replays of `episodes` on one run, and every setting's decisions at the
-    states each replay probed (means over the probes)."""
+def measure_run(
+    env_id: str,
+    run: str,
+    episodes: list[int],
+    settings,
+    probe_every: int,
+    seed: int,
+    probe_settings=(),
+):
+    """Every setting's replays of `episodes` on one run, and the decisions of every setting and
+    every probe setting at the states each replay probed (means over the probes)."""
     from ctp.envs import maze2d
     from ctp.eval.rollout import noise_seed
     from ctp.models import load_run
@@ -187,14 +203,15 @@ def measure_run(env_id: str, run: str, episodes: list[int], settings, probe_ever
     models = load_run(CHECKPOINTS / run)
     planners = {
         label(*s): Planner(models, sampler=s[0], steps=s[1], candidates=s[2], seed=seed)
-        for s in settings
+        for s in [*settings, *probe_settings]
     }
     replays, probes = {}, {}
-    for setting, (name, planner) in zip(settings, planners.items(), strict=True):
+    for setting in settings:
+        name = label(*setting)
         committed = committed_scores(run, *setting, seed)
         replays[name] = {}
         for ep in episodes:
-            observations, score = replay(planner, env_id, ep, seed)
+            observations, score = replay(planners[name], env_id, ep, seed)
             row = trajectory_summary(observations, layout, maze2d.GOAL_RADIUS)
             row["normalized_score"] = score
             row["evaluation_score"] = None if committed is None else committed[ep]
@@ -219,8 +236,16 @@ def _means(rows: list[dict]) -> dict:
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]} | {"probes": len(rows)}
 
 
-def measure(env_id: str, runs: list[str], episodes: list[int], settings, probe_every: int, seed=0):
-    """One maze's JSON object: every run's replays and probes, with provenance."""
+def measure(
+    env_id: str,
+    runs: list[str],
+    episodes: list[int],
+    settings,
+    probe_every: int,
+    seed=0,
+    probe_settings=(),
+):
+    """One check's JSON object: every run's replays and probes, with provenance."""
     from ctp.provenance import provenance
 
     return {
@@ -229,8 +254,10 @@ def measure(env_id: str, runs: list[str], episodes: list[int], settings, probe_e
         "episodes": episodes,
         "probe_every": probe_every,
         "settings": [list(s) for s in settings],
+        "probe_settings": [list(s) for s in probe_settings],
         "runs": {
-            run: measure_run(env_id, run, episodes, settings, probe_every, seed) for run in runs
+            run: measure_run(env_id, run, episodes, settings, probe_every, seed, probe_settings)
+            for run in runs
         },
         **provenance(),
     }
@@ -291,6 +318,9 @@ def write_report() -> None:
             f"{r['device']}, {r['date'][:10]}.",
             "",
         ]
+        if r.get("probe_settings"):
+            only = ", ".join(label(*s) for s in r["probe_settings"])
+            lines += [f"Planned at the probed states only, no replay: {only}.", ""]
         for run, m in r["runs"].items():
             lines += [
                 f"### `{run}`",
@@ -339,6 +369,13 @@ def main() -> None:
         default=[f"{s}:{k}:{n}" for s, k, n in SETTINGS],
         help="planner settings sampler:steps:candidates",
     )
+    parser.add_argument(
+        "--probe-settings",
+        nargs="*",
+        default=[],
+        help="settings that plan at the probed states without replaying",
+    )
+    parser.add_argument("--name", help="the JSON's file name, no suffix (default: the env id)")
     args = parser.parse_args()
     if not args.report_only:
         env_id = checked_maze_runs(parser, args, CHECKPOINTS)
@@ -353,13 +390,19 @@ def main() -> None:
             parser.error(f"run {flat[0]} does not inpaint the goal: the replays need it")
         if min(args.episodes) < 0 or args.probe_every < 1:
             parser.error("--episodes must be 0 or more and --probe-every positive")
+        name = env_id if args.name is None else args.name
+        if not _NAME.fullmatch(name):
+            parser.error(f"--name {name!r}: use letters, digits, '.', '_' and '-' only")
         try:
             settings = [parse_setting(s) for s in args.settings]
+            probe_settings = [parse_setting(s) for s in args.probe_settings]
         except ValueError as err:
             parser.error(str(err))
-        result = measure(env_id, args.runs, args.episodes, settings, args.probe_every, args.seed)
+        result = measure(
+            env_id, args.runs, args.episodes, settings, args.probe_every, args.seed, probe_settings
+        )
         OUT.mkdir(parents=True, exist_ok=True)
-        _write(OUT / f"{env_id}.json", json.dumps(result, indent=2))
+        _write(OUT / f"{name}.json", json.dumps(result, indent=2))
     write_report()
 
 

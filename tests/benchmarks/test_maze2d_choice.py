@@ -84,8 +84,11 @@ def test_replays_reproduce_the_evaluation_and_write_the_report(bench, tmp_path, 
         progress=False,
     )
     settings = [("ctm", 1, 3), ("diffusion", 2, 1)]
-    result = bench.measure("maze2d-umaze-v1", [run], [1], settings, probe_every=100)
+    result = bench.measure(
+        "maze2d-umaze-v1", [run], [1], settings, probe_every=100, probe_settings=[("ctm", 2, 2)]
+    )
     replays = result["runs"][run]["replays"]
+    assert list(replays) == ["CTP 1 step, N = 3", "diffusion K = 2, N = 1"]  # no probe-only one
     again = replays["CTP 1 step, N = 3"]["1"]
     assert again["normalized_score"] == again["evaluation_score"]
     assert again["evaluation_score"] == evaluated["episode_scores"][1]
@@ -95,12 +98,16 @@ def test_replays_reproduce_the_evaluation_and_write_the_report(bench, tmp_path, 
     one = probes["diffusion K = 2, N = 1, episode 1"]["diffusion K = 2, N = 1"]
     assert one["probes"] == 3 and one["value_chosen_minus_median"] == 0.0
     assert one["chosen_next_cells"] == one["mean_next_cells"]  # one candidate: it is the mean
+    planned_by = ["CTP 1 step, N = 3", "diffusion K = 2, N = 1", "CTP 2 steps, N = 2"]
+    assert all(list(by) == planned_by for by in probes.values())
+    assert probes["CTP 1 step, N = 3, episode 1"]["CTP 2 steps, N = 2"]["probes"] == 3
     assert {"git_commit", "device", "date", "command"} <= set(result)
     bench.OUT.mkdir()
     (bench.OUT / "maze2d-umaze-v1.json").write_text(json.dumps(result))
     bench.write_report()
     md = bench.REPORT.read_text()
     assert "## maze2d-umaze-v1" in md and f"### `{run}`" in md
+    assert "Planned at the probed states only, no replay: CTP 2 steps, N = 2." in md
     (row,) = [line for line in md.splitlines() if line.startswith("| CTP 1 step, N = 3 | 1 | ")]
     assert "(differs)" not in row and f"| {again['normalized_score']:.1f} |" in row
 
@@ -112,6 +119,8 @@ def test_refuses_a_bad_setting_or_no_run(bench, tmp_path, monkeypatch, capsys, u
         (["--runs", run, "--settings", "ctm:1"], "setting 'ctm:1' is not sampler:steps:candidates"),
         ([], "--runs: name at least one run folder"),
         (["--runs", run, "--probe-every", "0"], "--probe-every positive"),
+        (["--runs", run, "--probe-settings", "heun:2:1"], "setting 'heun:2:1' is not"),
+        (["--runs", run, "--name", "../x"], "--name '../x': use letters, digits"),
     ):
         argv = ["maze2d_choice.py", "--maze", "umaze", *args]
         monkeypatch.setattr(sys, "argv", argv)

@@ -310,8 +310,9 @@ def write_report() -> None:
     ]
     for path in sorted(OUT.glob("*.json")):
         r = json.loads(path.read_text())
+        named = "" if path.stem == r["env"] else f" (`{path.name}`)"
         lines += [
-            f"## {r['env']}",
+            f"## {r['env']}{named}",
             "",
             f"Episodes {', '.join(map(str, r['episodes']))} (seed {r['seed']}), probes every "
             f"{r['probe_every']} steps; `{r['command']}` at {r['git_commit'][:7]}, "

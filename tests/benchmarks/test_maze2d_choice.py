@@ -104,11 +104,15 @@ def test_replays_reproduce_the_evaluation_and_write_the_report(bench, tmp_path, 
     assert {"git_commit", "device", "date", "command"} <= set(result)
     bench.OUT.mkdir()
     (bench.OUT / "maze2d-umaze-v1.json").write_text(json.dumps(result))
+    (bench.OUT / "maze2d-umaze-v1-again.json").write_text(json.dumps(result))
     bench.write_report()
     md = bench.REPORT.read_text()
-    assert "## maze2d-umaze-v1" in md and f"### `{run}`" in md
+    assert "## maze2d-umaze-v1\n" in md and f"### `{run}`" in md
+    assert "## maze2d-umaze-v1 (`maze2d-umaze-v1-again.json`)\n" in md
     assert "Planned at the probed states only, no replay: CTP 2 steps, N = 2." in md
-    (row,) = [line for line in md.splitlines() if line.startswith("| CTP 1 step, N = 3 | 1 | ")]
+    rows = [line for line in md.splitlines() if line.startswith("| CTP 1 step, N = 3 | 1 | ")]
+    row = rows[0]
+    assert rows == [row, row]  # one per file
     assert "(differs)" not in row and f"| {again['normalized_score']:.1f} |" in row
 
 

@@ -1405,7 +1405,7 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
     colors = {"ctm": "tab:blue", "diffusion": "tab:red"}
     series = _score_series(all_results, headline)
 
-    fig, axes = plt.subplots(1, len(MAZES), figsize=(15, 5), sharey=True)
+    fig, axes = plt.subplots(1, len(MAZES), figsize=(15, 6.5), sharey=True)
     for ax, env_id in zip(axes, MAZES.values(), strict=True):
         for label, sampler, style, points in series[env_id]:
             steps, means, stderrs = zip(*points, strict=True)
@@ -1435,8 +1435,8 @@ def _plots(all_results: dict, races: dict, headline: set[str]) -> None:
         ax.set_xscale("log")
         ax.set_xlim(0.8, 50)  # every panel on PLAN's 1 .. 40 steps
         ax.set_xlabel("steps (CTM jumps or Heun steps K)")
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, loc="lower right")
+        if ax.get_legend_handles_labels()[0]:  # below the panel, clear of every point
+            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13))
     axes[0].set_ylabel("normalized score (D4RL), mean ± s.e.")
     fig.suptitle("Headline checkpoint set of each maze (the `cpu` preset); other sets: maze2d.md")
     fig.tight_layout()

@@ -763,24 +763,33 @@ def _retrained(all_results: dict, name: str, suffix: str, what: str) -> str:
     steps), in the order of Z; each cell names Z through the format string `what`. When `name`
     itself counts that stage's steps (`...-student<N>...`, `...-teacher<N>...`), `student` and
     `teacher` also take the sets named as it is but for a larger N: the same settings trained
-    longer (for `teacher`, maze2d_scale.py's `--heads-from`: its student distilled again)."""
+    longer (for `teacher`, maze2d_scale.py's `--heads-from`: its student distilled again, for
+    as many steps or more; a cell whose student is distilled longer names its steps too)."""
     patterns = [(re.compile(re.escape(name) + "-" + suffix + r"(\d+)"), 0)]
+    own_student = 0
     if suffix in ("student", "teacher") and (own := re.search(rf"-{suffix}(\d+)", name)):
-        head, tail = re.escape(name[: own.start()]), re.escape(name[own.end() :])
-        patterns.append((re.compile(head + rf"-{suffix}(\d+)" + tail), int(own[1])))
+        head, tail = name[: own.start()], name[own.end() :]
+        tail_pattern = re.escape(tail)
+        if suffix == "teacher" and (student := re.search(r"-student(\d+)", tail)):
+            own_student = int(student[1])
+            before, after = re.escape(tail[: student.start()]), re.escape(tail[student.end() :])
+            tail_pattern = before + r"-student(\d+)" + after
+        pattern = re.compile(re.escape(head) + rf"-{suffix}(\d+)" + tail_pattern)
+        patterns.append((pattern, int(own[1])))
     cells = []
     for other, results in all_results.items():
         m = next(
             (m for p, above in patterns if (m := p.fullmatch(other)) and int(m[1]) > above), None
         )
-        if m is None:
+        student = int(m[2]) if m is not None and m.lastindex == 2 else own_student
+        if m is None or student < own_student:
             continue
         ctp = next((r for r in results if (r["sampler"], r["steps"]) == ("ctm", 1)), None)
         if ctp:
-            cell = (
-                f"{_fmt(ctp['normalized_score'])} (n={ctp['episodes']}, {what.format(int(m[1]))})"
-            )
-            cells.append((int(m[1]), cell))
+            longer = f", student {student:,} steps" if student > own_student else ""
+            stages = what.format(int(m[1])) + longer
+            cell = f"{_fmt(ctp['normalized_score'])} (n={ctp['episodes']}, {stages})"
+            cells.append(((int(m[1]), student), cell))
     return "; ".join(cell for _, cell in sorted(cells)) or "not run"
 
 

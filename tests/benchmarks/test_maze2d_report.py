@@ -378,7 +378,7 @@ def test_a_retrained_students_headline_counts_its_siblings_distilled_longer_alon
     assert bench._retrained(results, head, "student", "{:,} student steps") == "not run"
 
 
-def test_the_headline_counts_its_sets_with_a_longer_teacher_and_the_same_other_stages(bench):
+def test_the_headline_counts_its_sets_with_a_longer_teacher_and_a_student_as_long_or_longer(bench):
     tail = "-id20000-idnoise0.05-student1000-adaptivedsm-absorbing-critic50000"
     name = f"maze2d-large-v1-goal_inpainting-teacher10000{tail}"
 
@@ -386,9 +386,16 @@ def test_the_headline_counts_its_sets_with_a_longer_teacher_and_the_same_other_s
     scores = [(name, 138.0), (f"{large}-teacher30000{tail}", 150.0)]  # longer: counted
     scores += [(f"{large}-teacher5000{tail}", 90.0)]  # shorter
     scores += [(f"{large}-teacher30000{tail[:-15]}", 99.0), (f"{medium}-teacher30000{tail}", 160.0)]
-    results = {n: _ctp_1(score) for n, score in scores}  # the last two: another critic, maze
+    longer_student = tail.replace("-student1000-", "-student5000-")  # counted, and named
+    shorter_student = tail.replace("-student1000-", "-student500-")  # not counted
+    scores += [(f"{large}-teacher60000{longer_student}", 170.0)]
+    scores += [(f"{large}-teacher60000{shorter_student}", 80.0)]
+    results = {n: _ctp_1(score) for n, score in scores}  # 4th, 5th: another critic, maze
     cell = bench._retrained(results, name, "teacher", "{:,} teacher steps")
-    assert cell == "150.0 ± 2.0 (n=150, 30,000 teacher steps)"
+    assert cell == (
+        "150.0 ± 2.0 (n=150, 30,000 teacher steps); "
+        "170.0 ± 2.0 (n=150, 60,000 teacher steps, student 5,000 steps)"
+    )
     assert bench._retrained(results, "maze2d-large-v1-goal_inpainting", "teacher", "") == (
         "not run"
     )
